@@ -1,0 +1,39 @@
+"""Named model outputs (STYLE.md convention 7).
+
+Shape letters: B batch, Q instances (N_I), P points per instance (n_p), K classes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+
+@dataclass
+class LayerOutput:
+    """Predictions of one decoder layer.
+
+    Attributes:
+        pred_logits: (B, Q, K) float classification logits (sigmoid, not softmax).
+        pred_points: (B, Q, P, 2) float points normalised to [0, 1] over the BEV range,
+            (x_norm, y_norm) in ``base_link`` (see :func:`insmapper_ros.geometry.points_m_to_norm`).
+    """
+
+    pred_logits: torch.Tensor
+    pred_points: torch.Tensor
+
+
+@dataclass
+class ModelOutput(LayerOutput):
+    """Last-layer predictions plus the earlier layers for deep supervision.
+
+    Attributes:
+        aux_outputs: one :class:`LayerOutput` per earlier decoder layer, first layer first
+            (empty with a single-layer decoder).
+        extras: optional named auxiliary tensors (for example a BEV segmentation map) that
+            optional training aids add; empty for the paper configuration.
+    """
+
+    aux_outputs: list[LayerOutput] = field(default_factory=list)
+    extras: dict[str, torch.Tensor] = field(default_factory=dict)
