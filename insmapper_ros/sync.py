@@ -1,0 +1,280 @@
+"""Approximate-time synchronisation of the surround cameras (spec/ROS.md section 3).
+
+ROS-free: the node feeds it ``(camera, stamp_ns, message, receipt_ns)`` and gets complete sets
+back; the replay runs the same class over a bag to know which sets the node will form.
+
+Policy (neither of ``message_filters``' two ApproximateTime algorithms):
+
+- keep the latest ``queue_size`` messages per camera, sorted by stamp;
+- after every message, look for complete sets (one message per camera, span
+  ``max(stamp) - min(stamp) <= slop``) made only of messages newer than those of the last
+  emitted set; emit the one with the newest reference stamp at once (tightest span on ties), so
+  a set leaves as soon as its last image arrives and never waits for a "better" one;
+- after emitting, every queued message at or before the emitted one of its camera is dropped:
+  a set is never emitted twice and set stamps strictly increase;
+- a message that arrives at or before its camera's last emitted stamp is *late*: it is dropped
+  and counted for that camera;
+- a reference-camera message that leaves the queue without becoming part of a set is a *failed
+  set*; the failure names the cameras that had no message within slop of it.
+
+The set stamp is the stamp of the **reference camera** (the first camera of ``cameras``,
+``cam_front`` for the nuScenes rig). The node stamps its outputs with it, so outputs line up
+with the reference camera's images during replay.
+
+The class is not thread-safe; the node calls it from its subscription callbacks only.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from insmapper_ros.errors import ConfigError
+
+DEFAULT_SLOP_S = 0.06
+
+
+@dataclass(frozen=True)
+class SyncConfig:
+    """Synchroniser settings.
+
+    Attributes:
+        cameras: camera names; the first is the reference camera whose stamp is the set stamp.
+        slop_s: largest allowed span of a set in seconds (0.06 s default: a correct nuScenes set
+            spans about 42 ms, a mixed-frame set at least 74 ms).
+        queue_size: messages kept per camera.
+    """
+
+    cameras: tuple[str, ...]
+    slop_s: float = DEFAULT_SLOP_S
+    queue_size: int = 4
+
+    def __post_init__(self) -> None:
+        """Reject empty or duplicated camera lists, a negative slop and a queue under 1."""
+        if not self.cameras:
+            raise ConfigError('sync: cameras must not be empty')
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ConfigError(f'sync: duplicated camera names in {list(self.cameras)}')
+        if not self.slop_s >= 0.0:
+            raise ConfigError(f'sync: slop_s must be >= 0, got {self.slop_s!r}')
+        if self.queue_size < 1:
+            raise ConfigError(f'sync: queue_size must be >= 1, got {self.queue_size!r}')
+
+
+@dataclass(frozen=True)
+class SyncedSet:
+    """One complete camera set.
+
+    Attributes:
+        stamp_ns: the set stamp, the reference camera's stamp in ns.
+        cameras: camera names in configuration order.
+        stamps_ns: each message's stamp in ns, in camera order.
+        messages: the messages, in camera order.
+        receipts_ns: each message's receipt time in ns (the caller's clock), in camera order.
+    """
+
+    stamp_ns: int
+    cameras: tuple[str, ...]
+    stamps_ns: tuple[int, ...]
+    messages: tuple[Any, ...]
+    receipts_ns: tuple[int, ...]
+
+    @property
+    def span_ns(self) -> int:
+        """Newest minus oldest stamp of the set in ns."""
+        return max(self.stamps_ns) - min(self.stamps_ns)
+
+    @property
+    def last_receipt_ns(self) -> int:
+        """Receipt time of the set's last message: when the set became complete."""
+        return max(self.receipts_ns)
+
+
+@dataclass(frozen=True)
+class SyncFailure:
+    """A reference-camera message that never became part of a set.
+
+    Attributes:
+        stamp_ns: its stamp in ns.
+        missing: cameras that had no message within slop of it.
+    """
+
+    stamp_ns: int
+    missing: tuple[str, ...]
+
+    def reason(self) -> str:
+        """Human-readable reason, naming the missing cameras."""
+        if not self.missing:
+            return f'set at {self.stamp_ns} ns superseded by a newer set'
+        return f'set at {self.stamp_ns} ns incomplete: no message within slop from ' + ', '.join(
+            self.missing)
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """A queued message."""
+
+    stamp_ns: int
+    receipt_ns: int
+    message: Any = field(compare=False)
+
+
+def _stamp_of(entry: _Entry) -> int:
+    return entry.stamp_ns
+
+
+class Synchronizer:
+    """Forms complete camera sets from per-camera message streams; see the module docstring.
+
+    Args:
+        config: cameras, slop and queue size.
+    """
+
+    def __init__(self, config: SyncConfig) -> None:
+        self._config = config
+        self._slop_ns = round(config.slop_s * 1e9)
+        self._ref = config.cameras[0]
+        self._queues: dict[str, list[_Entry]] = {c: [] for c in config.cameras}
+        self._last_emitted: dict[str, int | None] = {c: None for c in config.cameras}
+        self._failures: list[SyncFailure] = []
+        self.sets_emitted = 0
+        self.failed_sets = 0
+        self.late: dict[str, int] = {c: 0 for c in config.cameras}
+        self.received: dict[str, int] = {c: 0 for c in config.cameras}
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Camera names in set order."""
+        return self._config.cameras
+
+    @property
+    def last_set_stamp_ns(self) -> int | None:
+        """Stamp of the last emitted set, or None before the first."""
+        return self._last_emitted[self._ref]
+
+    def reset(self) -> None:
+        """Forget queued messages and the last emitted set (e.g. after time jumped back).
+
+        Counters are kept.
+        """
+        for cam in self.cameras:
+            self._queues[cam].clear()
+            self._last_emitted[cam] = None
+
+    def add(self, camera: str, stamp_ns: int, message: Any, receipt_ns: int) -> SyncedSet | None:
+        """Add one message; return the set it completes, or None.
+
+        Args:
+            camera: camera name, one of ``cameras``.
+            stamp_ns: the message's header stamp in ns.
+            message: the message, carried through untouched.
+            receipt_ns: when it was received, in ns on any monotonic clock of the caller's.
+
+        Returns:
+            The newest complete set if this message made one, else None.
+
+        Raises:
+            KeyError: for an unknown camera, naming it.
+        """
+        if camera not in self._queues:
+            raise KeyError(f'sync: unknown camera {camera!r}; known: {list(self.cameras)}')
+        self.received[camera] += 1
+        last = self._last_emitted[camera]
+        if last is not None and stamp_ns <= last:
+            self.late[camera] += 1
+            return None
+        queue = self._queues[camera]
+        stamps = [e.stamp_ns for e in queue]
+        if stamp_ns in stamps:  # a duplicate stamp replaces the queued message
+            queue[stamps.index(stamp_ns)] = _Entry(stamp_ns, receipt_ns, message)
+        else:
+            bisect.insort(queue, _Entry(stamp_ns, receipt_ns, message), key=_stamp_of)
+        while len(queue) > self._config.queue_size:
+            dropped = queue.pop(0)
+            if camera == self._ref:
+                self._fail(dropped.stamp_ns)
+        found = self._find_set()
+        if found is None:
+            return None
+        return self._emit(found)
+
+    def pop_failures(self) -> list[SyncFailure]:
+        """Failures recorded since the last call, oldest first."""
+        failures, self._failures = self._failures, []
+        return failures
+
+    def waiting_for(self) -> tuple[str, ...]:
+        """Cameras holding up the newest pending reference message, in camera order.
+
+        Empty when nothing is pending. A camera with no message within slop of the newest queued
+        reference message is named; if the reference camera itself has nothing queued, it is
+        named when any other camera has something queued.
+        """
+        ref_queue = self._queues[self._ref]
+        if not ref_queue:
+            others = any(self._queues[c] for c in self.cameras if c != self._ref)
+            return (self._ref,) if others else ()
+        return self._missing_near(ref_queue[-1].stamp_ns)
+
+    def _missing_near(self, stamp_ns: int) -> tuple[str, ...]:
+        """Non-reference cameras with no queued message within slop of ``stamp_ns``."""
+        return tuple(
+            cam for cam in self.cameras[1:]
+            if not any(abs(e.stamp_ns - stamp_ns) <= self._slop_ns for e in self._queues[cam]))
+
+    def _fail(self, stamp_ns: int) -> None:
+        self.failed_sets += 1
+        self._failures.append(SyncFailure(stamp_ns, self._missing_near(stamp_ns)))
+
+    def _find_set(self) -> dict[str, _Entry] | None:
+        """Newest complete set within slop, tightest on ties; None if there is none."""
+        if any(not q for q in self._queues.values()):
+            return None
+        best: dict[str, _Entry] | None = None
+        best_key: tuple[int, int] | None = None
+        for ref in reversed(self._queues[self._ref]):
+            if best_key is not None and ref.stamp_ns < best_key[0]:
+                break
+            # The window [lo, lo + slop] must contain ref; lo is the oldest stamp of the set.
+            lows = sorted({e.stamp_ns for q in self._queues.values() for e in q
+                           if ref.stamp_ns - self._slop_ns <= e.stamp_ns <= ref.stamp_ns})
+            for lo in lows:
+                chosen = self._fill_window(ref, lo, lo + self._slop_ns)
+                if chosen is None:
+                    continue
+                span = (max(e.stamp_ns for e in chosen.values())
+                        - min(e.stamp_ns for e in chosen.values()))
+                key = (ref.stamp_ns, -span)
+                if best_key is None or key > best_key:
+                    best, best_key = chosen, key
+        return best
+
+    def _fill_window(self, ref: _Entry, lo: int, hi: int) -> dict[str, _Entry] | None:
+        """Per camera the message in [lo, hi] closest to the reference stamp, or None."""
+        chosen = {self._ref: ref}
+        for cam in self.cameras[1:]:
+            inside = [e for e in self._queues[cam] if lo <= e.stamp_ns <= hi]
+            if not inside:
+                return None
+            chosen[cam] = min(inside, key=lambda e: (abs(e.stamp_ns - ref.stamp_ns), -e.stamp_ns))
+        return chosen
+
+    def _emit(self, chosen: dict[str, _Entry]) -> SyncedSet:
+        ref_stamp = chosen[self._ref].stamp_ns
+        for e in self._queues[self._ref]:
+            if e.stamp_ns < ref_stamp:
+                self._fail(e.stamp_ns)
+        for cam, entry in chosen.items():
+            self._last_emitted[cam] = entry.stamp_ns
+            self._queues[cam] = [e for e in self._queues[cam] if e.stamp_ns > entry.stamp_ns]
+        self.sets_emitted += 1
+        order: Sequence[str] = self.cameras
+        return SyncedSet(
+            stamp_ns=ref_stamp,
+            cameras=tuple(order),
+            stamps_ns=tuple(chosen[c].stamp_ns for c in order),
+            messages=tuple(chosen[c].message for c in order),
+            receipts_ns=tuple(chosen[c].receipt_ns for c in order),
+        )
