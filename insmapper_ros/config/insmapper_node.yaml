@@ -1,0 +1,25 @@
+# Parameters of insmapper_node (spec/ROS.md section 2); defaults for the nuScenes rig.
+/**:
+  ros__parameters:
+    # Model order; the first camera is the reference whose stamp every output carries.
+    cameras: [cam_front, cam_front_right, cam_front_left, cam_back, cam_back_left, cam_back_right]
+    image_transport: compressed            # compressed | raw
+    image_topic_format: /cameras/{camera}/image_rect   # '/compressed' appended when compressed
+    camera_info_topic_format: /cameras/{camera}/camera_info
+    frame_id: base_link
+    calibration:
+      source: tf                           # tf (/tf_static) | file
+      file: ''                             # rig calibration YAML for source: file
+    model:
+      checkpoint: ''                       # '' = bundled checkpoint, else fresh weights
+      preset: small                        # preset name or model config YAML (fresh weights)
+      device: auto                         # auto | cpu | cuda
+      precision: fp32                      # fp32 | fp16 | bf16
+    sync:
+      slop_s: 0.06
+    output:
+      score_threshold: 0.3
+      max_elements: 50
+      markers: true
+    diagnostics:
+      period_s: 1.0

@@ -1,0 +1,192 @@
+"""The node's parameters: names, defaults, descriptions and validation (spec/ROS.md section 2).
+
+ROS-free, so the table and the validator are unit-tested without a ROS graph. The node declares
+every entry of :data:`PARAMETERS` with its description and uses :func:`validate` as its on-set
+callback; :func:`NodeParams.from_values` turns the declared values into one frozen config.
+
+Only the ``output.*`` parameters may change while the node runs; the others shape the
+subscriptions and the model, so setting them later is refused with that reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from insmapper_ros.errors import ConfigError
+from insmapper_ros.rig import NUSCENES_CAMERAS
+from insmapper_ros.sync import DEFAULT_SLOP_S
+
+TRANSPORTS = ('compressed', 'raw')
+CALIBRATION_SOURCES = ('tf', 'file')
+DEVICES = ('auto', 'cpu', 'cuda')
+PRECISIONS = ('fp32', 'fp16', 'bf16')
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    Attributes:
+        name: dotted parameter name.
+        default: default value; its Python type is the parameter type.
+        description: what it does, shown by ``ros2 param describe``.
+        live: True if it may change while the node runs.
+    """
+
+    name: str
+    default: Any
+    description: str
+    live: bool = False
+
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec('cameras', list(NUSCENES_CAMERAS),
+              'Camera names in model order; the first is the reference whose stamp a set '
+              'carries.'),
+    ParamSpec('image_transport', 'compressed',
+              "'compressed' (sensor_msgs/CompressedImage, JPEG or PNG) or 'raw' "
+              '(sensor_msgs/Image).'),
+    ParamSpec('image_topic_format', '/cameras/{camera}/image_rect',
+              "Image topic with a '{camera}' placeholder; '/compressed' is appended for the "
+              'compressed transport.'),
+    ParamSpec('camera_info_topic_format', '/cameras/{camera}/camera_info',
+              "CameraInfo topic with a '{camera}' placeholder."),
+    ParamSpec('calibration.source', 'tf',
+              "'tf': base_link <- <camera>_optical from /tf_static; 'file': calibration.file."),
+    ParamSpec('calibration.file', '',
+              'Rig calibration YAML (used when calibration.source is file).'),
+    ParamSpec('frame_id', 'base_link', 'Frame of the outputs and the extrinsics target frame.'),
+    ParamSpec('model.checkpoint', '',
+              "Checkpoint path; '' uses the bundled checkpoint, or fresh weights of "
+              'model.preset when none is bundled.'),
+    ParamSpec('model.preset', 'small',
+              'Model preset name, or a model config YAML path, for fresh weights.'),
+    ParamSpec('model.device', 'auto', "'auto', 'cpu' or 'cuda'."),
+    ParamSpec('model.precision', 'fp32', "'fp32', 'fp16' or 'bf16'."),
+    ParamSpec('sync.slop_s', DEFAULT_SLOP_S,
+              'Largest stamp span of a camera set in seconds.'),
+    ParamSpec('output.score_threshold', 0.3,
+              'Elements scoring below this are not published, in [0, 1].', live=True),
+    ParamSpec('output.max_elements', 50, 'At most this many elements per output (>= 1).',
+              live=True),
+    ParamSpec('output.markers', True, 'Publish ~/markers as well as ~/map_elements.',
+              live=True),
+    ParamSpec('diagnostics.period_s', 1.0, 'Period of /diagnostics in seconds (> 0).'),
+)
+
+SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
+
+
+def _check_value(name: str, value: Any) -> str | None:
+    """The reason ``value`` is invalid for ``name``, or None."""
+    spec = SPECS.get(name)
+    if spec is None:
+        return f'unknown parameter {name!r}'
+    expected = type(spec.default)
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if expected is list:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            return f'{name} must be a list of strings, got {value!r}'
+    elif not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+        return f'{name} must be {expected.__name__}, got {value!r}'
+    if name == 'cameras':
+        if not value or len(set(value)) != len(value) or not all(value):
+            return f'cameras must be non-empty, unique names, got {list(value)!r}'
+    elif name == 'image_transport' and value not in TRANSPORTS:
+        return f'image_transport must be one of {TRANSPORTS}, got {value!r}'
+    elif name in ('image_topic_format', 'camera_info_topic_format') and '{camera}' not in value:
+        return f"{name} must contain '{{camera}}', got {value!r}"
+    elif name == 'calibration.source' and value not in CALIBRATION_SOURCES:
+        return f'calibration.source must be one of {CALIBRATION_SOURCES}, got {value!r}'
+    elif name == 'frame_id' and not value:
+        return 'frame_id must not be empty'
+    elif name == 'model.device' and value not in DEVICES:
+        return f'model.device must be one of {DEVICES}, got {value!r}'
+    elif name == 'model.precision' and value not in PRECISIONS:
+        return f'model.precision must be one of {PRECISIONS}, got {value!r}'
+    elif name == 'model.preset' and not value:
+        return 'model.preset must not be empty'
+    elif name == 'sync.slop_s' and not (math.isfinite(value) and value >= 0.0):
+        return f'sync.slop_s must be finite and >= 0, got {value!r}'
+    elif name == 'output.score_threshold' and not 0.0 <= value <= 1.0:
+        return f'output.score_threshold must be in [0, 1], got {value!r}'
+    elif name == 'output.max_elements' and value < 1:
+        return f'output.max_elements must be >= 1, got {value!r}'
+    elif name == 'diagnostics.period_s' and not (math.isfinite(value) and value > 0.0):
+        return f'diagnostics.period_s must be finite and > 0, got {value!r}'
+    return None
+
+
+def validate(changes: Mapping[str, Any], running: bool) -> str | None:
+    """The reason a set of parameter changes is refused, or None to accept it.
+
+    Args:
+        changes: parameter name -> new value.
+        running: True once the node has started (only ``live`` parameters may change then).
+    """
+    for name, value in changes.items():
+        if name in ('use_sim_time', 'start_type_description_service'):
+            continue  # rclpy's own parameters
+        reason = _check_value(name, value)
+        if reason is not None:
+            return reason
+        if running and not SPECS[name].live:
+            return f'{name} is read-only after start; restart the node to change it'
+    return None
+
+
+@dataclass(frozen=True)
+class NodeParams:
+    """The node's resolved parameters; field names mirror the parameter names with ``_``."""
+
+    cameras: tuple[str, ...]
+    image_transport: str
+    image_topic_format: str
+    camera_info_topic_format: str
+    calibration_source: str
+    calibration_file: str
+    frame_id: str
+    model_checkpoint: str
+    model_preset: str
+    model_device: str
+    model_precision: str
+    sync_slop_s: float
+    output_score_threshold: float
+    output_max_elements: int
+    output_markers: bool
+    diagnostics_period_s: float
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> NodeParams:
+        """Build from parameter values (missing ones take their defaults).
+
+        Raises:
+            ConfigError: naming the first invalid value or an unknown name.
+        """
+        merged = {spec.name: spec.default for spec in PARAMETERS}
+        merged.update(values)
+        reason = validate(merged, running=False)
+        if reason is not None:
+            raise ConfigError(reason)
+        if merged['calibration.source'] == 'file' and not merged['calibration.file']:
+            raise ConfigError("calibration.source is 'file' but calibration.file is empty")
+        kwargs = {name.replace('.', '_'): value for name, value in merged.items()
+                  if name in SPECS}
+        kwargs['cameras'] = tuple(kwargs['cameras'])
+        kwargs['sync_slop_s'] = float(kwargs['sync_slop_s'])
+        kwargs['output_score_threshold'] = float(kwargs['output_score_threshold'])
+        kwargs['diagnostics_period_s'] = float(kwargs['diagnostics_period_s'])
+        return cls(**kwargs)
+
+    def image_topic(self, camera: str) -> str:
+        """Image topic of ``camera`` for the configured transport."""
+        topic = self.image_topic_format.format(camera=camera)
+        return topic + '/compressed' if self.image_transport == 'compressed' else topic
+
+    def camera_info_topic(self, camera: str) -> str:
+        """CameraInfo topic of ``camera``."""
+        return self.camera_info_topic_format.format(camera=camera)
