@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+
+from insmapper_ros.errors import CalibrationError
+from insmapper_ros.node.frame import FrameAssembler, FrameFaults
+from insmapper_ros.sync import SyncedSet
+from msg_conversions.camera_info import intrinsics_to_camera_info_msg
+from msg_conversions.image import (
+    encoded_to_compressed_msg,
+    rgb_to_compressed_msg,
+    rgb_to_image_msg,
+)
+from msg_conversions.types import rosbags_types
+
+CAMS = ('cam_front', 'cam_back')
+W, H = 32, 24
+K = np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, 1]])
+
+
+@pytest.fixture(scope='module')
+def types():
+    return rosbags_types()
+
+
+def make_extrinsics(overrides=None):
+    overrides = overrides or {}
+
+    def lookup(camera):
+        if camera in overrides:
+            value = overrides[camera]
+            if isinstance(value, Exception):
+                raise value
+            return value
+        return np.eye(4)
+    return lookup
+
+
+def image(types, seed, w=W, h=H):
+    rgb = np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    return rgb, rgb_to_compressed_msg(rgb, types, 0, 'x', fmt='png')
+
+
+def synced(messages):
+    return SyncedSet(stamp_ns=5, cameras=CAMS, stamps_ns=(5, 5), messages=tuple(messages),
+                     receipts_ns=(0, 0))
+
+
+def assembler(types, extrinsics=None):
+    asm = FrameAssembler(CAMS, extrinsics or make_extrinsics())
+    for cam in CAMS:
+        info = intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x')
+        assert asm.set_camera_info(cam, info) is None
+    return asm
+
+
+def test_good_set_gives_inputs_in_camera_order(types):
+    asm = assembler(types)
+    rgb0, m0 = image(types, 0)
+    rgb1, m1 = image(types, 1)
+    frame = asm.assemble(synced([m0, m1]))
+    assert frame.stamp_ns == 5 and frame.cameras == CAMS
+    np.testing.assert_array_equal(frame.images[0], rgb0)
+    np.testing.assert_array_equal(frame.images[1], rgb1)
+    np.testing.assert_allclose(frame.intrinsics[1], K)
+    assert frame.base_from_optical[0].shape == (4, 4)
+
+
+def test_raw_image_accepted(types):
+    asm = assembler(types)
+    rgb = np.zeros((H, W, 3), np.uint8)
+    raw = rgb_to_image_msg(rgb, types, 0, 'x', 'bgr8')
+    frame = asm.assemble(synced([raw, image(types, 1)[1]]))
+    assert frame.images[0].shape == (H, W, 3)
+
+
+def kinds(err):
+    return [(f.camera, f.kind) for f in err.value.faults]
+
+
+def test_corrupt_jpeg_names_camera(types):
+    asm = assembler(types)
+    bad = encoded_to_compressed_msg(b'\xff\xd8 not a jpeg', types, 0, 'x')
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([image(types, 0)[1], bad]))
+    assert kinds(err) == [('cam_back', 'decode')]
+
+
+def test_wrong_encoding_is_a_decode_fault(types):
+    asm = assembler(types)
+    msg = rgb_to_image_msg(np.zeros((H, W, 3), np.uint8), types, 0, 'x')
+    msg.encoding = '16UC1'
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([msg, image(types, 1)[1]]))
+    assert kinds(err) == [('cam_front', 'decode')]
+
+
+def test_missing_and_invalid_camera_info(types):
+    asm = FrameAssembler(CAMS, make_extrinsics())
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([image(types, 0)[1], image(types, 1)[1]]))
+    assert kinds(err) == [('cam_front', 'camera_info'), ('cam_back', 'camera_info')]
+    info = intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x')
+    info.k = np.full(9, np.nan)
+    reason = asm.set_camera_info('cam_front', info)
+    assert reason is not None and 'finite' in reason
+    assert not asm.has_camera_info('cam_front')
+
+
+def test_missing_transform_and_nan_extrinsics(types):
+    nan = np.full((4, 4), np.nan)
+    asm = assembler(types, make_extrinsics({
+        'cam_front': CalibrationError('no transform base_link <- cam_front_optical'),
+        'cam_back': nan}))
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([image(types, 0)[1], image(types, 1)[1]]))
+    assert kinds(err) == [('cam_front', 'transform'), ('cam_back', 'calibration')]
+    assert 'cam_front_optical' in err.value.faults[0].message
+
+
+def test_image_size_disagreeing_with_camera_info(types):
+    asm = assembler(types)
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([image(types, 0)[1], image(types, 1, w=40)[1]]))
+    assert kinds(err) == [('cam_back', 'size')]
+    assert '40x24' in err.value.faults[0].message
