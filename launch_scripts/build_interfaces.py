@@ -90,7 +90,8 @@ def build_package(name: str, source: Path) -> None:
     if cmake is None:
         raise BuildError('cmake not found: install it with `pip install cmake` in the venv')
     if shutil.which('cc') is None and shutil.which('gcc') is None:
-        raise BuildError('no C compiler (cc/gcc) found: install one, e.g. `apt-get install gcc g++`')
+        raise BuildError('no C compiler (cc/gcc) found: install one, '
+                         'e.g. `apt-get install gcc g++`')
     build = BUILD_DIR / name
     build.mkdir(parents=True, exist_ok=True)
     log = build / 'build.log'

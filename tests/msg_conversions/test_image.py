@@ -1,0 +1,107 @@
+import cv2
+import numpy as np
+import pytest
+
+from msg_conversions import ConversionError
+from msg_conversions.image import (
+    encode_rgb,
+    encoded_to_compressed_msg,
+    image_msg_to_rgb,
+    rgb_to_compressed_msg,
+    rgb_to_image_msg,
+)
+from msg_conversions.time import stamp_to_ns
+
+
+def _rgb(h=12, w=20, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
+
+
+@pytest.mark.parametrize('encoding', ['rgb8', 'bgr8', 'rgba8', 'bgra8'])
+def test_raw_round_trip_is_exact(types, encoding):
+    rgb = _rgb()
+    msg = rgb_to_image_msg(rgb, types, 1_500_000_000_123_456_789, 'cam_front_optical', encoding)
+    assert msg.encoding == encoding
+    assert stamp_to_ns(msg.header.stamp) == 1_500_000_000_123_456_789
+    np.testing.assert_array_equal(image_msg_to_rgb(msg), rgb)
+
+
+def test_mono8_becomes_grey_rgb(types):
+    rgb = _rgb()
+    out = image_msg_to_rgb(rgb_to_image_msg(rgb, types, 0, 'f', 'mono8'))
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    for channel in range(3):
+        np.testing.assert_array_equal(out[..., channel], grey)
+
+
+def test_row_padding_via_step_is_dropped(types):
+    rgb = _rgb(5, 7)
+    step = 7 * 3 + 11
+    padded = np.full((5, step), 255, dtype=np.uint8)
+    padded[:, :21] = rgb.reshape(5, 21)
+    data = padded.reshape(-1) if types.backend == 'rosbags' else padded.tobytes()
+    msg = types.make('sensor_msgs/msg/Image', height=5, width=7, encoding='rgb8', step=step,
+                     data=data)
+    np.testing.assert_array_equal(image_msg_to_rgb(msg), rgb)
+
+
+def test_jpeg_round_trip_is_close_and_png_exact(types):
+    rgb = np.tile(np.linspace(0, 255, 32, dtype=np.uint8)[None, :, None], (16, 1, 3))
+    jpeg = image_msg_to_rgb(rgb_to_compressed_msg(rgb, types, 0, 'f', 'jpeg', quality=95))
+    assert jpeg.shape == rgb.shape
+    assert np.abs(jpeg.astype(int) - rgb).mean() < 3
+    png = image_msg_to_rgb(rgb_to_compressed_msg(rgb, types, 0, 'f', 'png'))
+    np.testing.assert_array_equal(png, rgb)
+
+
+def test_jpeg_quality_changes_size():
+    rgb = _rgb(64, 64)
+    assert len(encode_rgb(rgb, 'jpeg', 20)) < len(encode_rgb(rgb, 'jpeg', 95))
+
+
+def test_encoded_bytes_pass_through_unchanged(types):
+    data = encode_rgb(_rgb(), 'jpeg', 80)
+    msg = encoded_to_compressed_msg(data, types, 7, 'f')
+    assert bytes(msg.data) == data
+    assert msg.format == 'jpeg'
+
+
+def _raw(types, **fields):
+    base = dict(height=2, width=2, encoding='rgb8', step=6, data=bytes(12))
+    base.update(fields)
+    if types.backend == 'rosbags':
+        base['data'] = np.frombuffer(base['data'], np.uint8)
+    return types.make('sensor_msgs/msg/Image', **base)
+
+
+@pytest.mark.parametrize(('fields', 'match'), [
+    (dict(encoding='yuv422'), 'yuv422'),
+    (dict(encoding='mono16', is_bigendian=1, step=4, data=bytes(8)), 'big-endian'),
+    (dict(step=5), 'step 5'),
+    (dict(data=bytes(11)), '11 bytes'),
+    (dict(height=0, data=b''), 'zero size'),
+])
+def test_raw_rejections(types, fields, match):
+    with pytest.raises(ConversionError, match=match):
+        image_msg_to_rgb(_raw(types, **fields))
+
+
+def test_compressed_rejections(types):
+    good = encode_rgb(_rgb(), 'jpeg', 80)
+    with pytest.raises(ConversionError, match='could not be decoded'):
+        image_msg_to_rgb(encoded_to_compressed_msg(good[:40], types, 0, 'f'))
+    with pytest.raises(ConversionError, match='could not be decoded'):
+        image_msg_to_rgb(encoded_to_compressed_msg(b'not an image at all', types, 0, 'f'))
+    with pytest.raises(ConversionError, match='empty'):
+        image_msg_to_rgb(encoded_to_compressed_msg(b'', types, 0, 'f'))
+    msg = encoded_to_compressed_msg(good, types, 0, 'f')
+    msg.format = 'tiff'
+    with pytest.raises(ConversionError, match='tiff'):
+        image_msg_to_rgb(msg)
+
+
+def test_builders_reject_bad_arrays(types):
+    with pytest.raises(ConversionError, match='uint8'):
+        rgb_to_image_msg(np.zeros((4, 4, 3), np.float32), types, 0, 'f')
+    with pytest.raises(ConversionError, match='quality'):
+        encode_rgb(_rgb(), 'jpeg', 0)
