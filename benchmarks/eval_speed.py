@@ -194,7 +194,8 @@ def maptr_evaluate(frames: list[EvalFrame]) -> np.ndarray:
     aps = np.zeros((len(CLASS_NAMES), len(THRESHOLDS)))
     for t, thr in enumerate(THRESHOLDS):
         for k, name in enumerate(CLASS_NAMES):
-            tpfp = [maptr_tpfp(g, gt, thr) for g, gt in zip(cls_gens[name], cls_gts[name], strict=True)]
+            pairs = zip(cls_gens[name], cls_gts[name], strict=True)
+            tpfp = [maptr_tpfp(g, gt, thr) for g, gt in pairs]
             tp, fp = tuple(zip(*tpfp, strict=True))
             num_gts = sum(b.shape[0] for b in cls_gts[name])
             cls_gen = np.vstack(cls_gens[name])
