@@ -17,7 +17,8 @@ class LayerOutput:
     Attributes:
         pred_logits: (B, Q, K) float classification logits (sigmoid, not softmax).
         pred_points: (B, Q, P, 2) float points normalised to [0, 1] over the BEV range,
-            (x_norm, y_norm) in ``base_link`` (see :func:`insmapper_ros.geometry.points_m_to_norm`).
+            (x_norm, y_norm) in ``base_link``
+            (see :func:`insmapper_ros.geometry.points_m_to_norm`).
     """
 
     pred_logits: torch.Tensor

@@ -1,0 +1,160 @@
+"""ResNet backbone with torchvision-compatible state-dict names, C5 output only.
+
+Written here because torchvision is not a dependency; parameter and buffer names equal
+``torchvision.models.resnet`` (``conv1``, ``bn1``, ``layer1.0.conv1``, ``layer1.0.downsample.0``
+...) so ImageNet weights load with :func:`load_torchvision_weights`. The ``fc`` classifier is
+left out. Paper setting (spec/MODEL.md section 2): stage 1 and the stem frozen, every BatchNorm in
+eval mode (statistics and affine parameters fixed) also while the model trains.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from insmapper_ros.errors import CheckpointError
+
+
+class BasicBlock(nn.Module):
+    """Two 3x3 convolutions (ResNet-18/34)."""
+
+    expansion = 1
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 1,
+                 downsample: nn.Module | None = None) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, channels, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, H, W) -> (B, C, H / stride, W / stride)."""
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class Bottleneck(nn.Module):
+    """1x1 - 3x3 (strided, torchvision "ResNet v1.5") - 1x1 bottleneck (ResNet-50/101)."""
+
+    expansion = 4
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 1,
+                 downsample: nn.Module | None = None) -> None:
+        super().__init__()
+        out_channels = channels * self.expansion
+        self.conv1 = nn.Conv2d(in_channels, channels, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, stride, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+        self.conv3 = nn.Conv2d(channels, out_channels, 1, bias=False)
+        self.bn3 = nn.BatchNorm2d(out_channels)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, H, W) -> (B, 4 C, H / stride, W / stride)."""
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.relu(self.bn2(self.conv2(out)))
+        out = self.bn3(self.conv3(out))
+        return self.relu(out + identity)
+
+
+_LAYOUTS: dict[int, tuple[type[nn.Module], tuple[int, int, int, int]]] = {
+    18: (BasicBlock, (2, 2, 2, 2)),
+    34: (BasicBlock, (3, 4, 6, 3)),
+    50: (Bottleneck, (3, 4, 6, 3)),
+    101: (Bottleneck, (3, 4, 23, 3)),
+}
+
+
+class ResNet(nn.Module):
+    """ResNet returning the stride-32 C5 map.
+
+    Args:
+        depth: 18, 34, 50 or 101.
+        frozen_stages: the stem and this many stages get ``requires_grad = False`` and stay in
+            eval mode.
+        norm_eval: keep all BatchNorm layers in eval mode in :meth:`train`.
+    """
+
+    def __init__(self, depth: int, frozen_stages: int = 1, norm_eval: bool = True) -> None:
+        super().__init__()
+        block, counts = _LAYOUTS[depth]
+        self.frozen_stages = frozen_stages
+        self.norm_eval = norm_eval
+        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        in_channels = 64
+        for index, (count, channels) in enumerate(zip(counts, (64, 128, 256, 512), strict=True)):
+            stride = 1 if index == 0 else 2
+            blocks = []
+            for i in range(count):
+                downsample = None
+                out_channels = channels * block.expansion
+                if i == 0 and (stride != 1 or in_channels != out_channels):
+                    downsample = nn.Sequential(
+                        nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                        nn.BatchNorm2d(out_channels))
+                blocks.append(block(in_channels, channels, stride if i == 0 else 1, downsample))
+                in_channels = out_channels
+            self.add_module(f'layer{index + 1}', nn.Sequential(*blocks))
+        self.out_channels = in_channels
+        self._freeze()
+
+    def _frozen_modules(self) -> list[nn.Module]:
+        if self.frozen_stages < 0:
+            return []
+        stem = [self.conv1, self.bn1]
+        return stem + [getattr(self, f'layer{i}') for i in range(1, self.frozen_stages + 1)]
+
+    def _freeze(self) -> None:
+        for module in self._frozen_modules():
+            for param in module.parameters():
+                param.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> ResNet:
+        """Set train/eval mode, keeping frozen stages and (``norm_eval``) BatchNorm in eval."""
+        super().train(mode)
+        if mode:
+            for module in self._frozen_modules():
+                module.eval()
+            if self.norm_eval:
+                for module in self.modules():
+                    if isinstance(module, nn.BatchNorm2d):
+                        module.eval()
+        return self
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) normalised images -> (B, C5, H / 32, W / 32) features."""
+        x = self.maxpool(self.relu(self.bn1(self.conv1(images))))
+        for i in range(1, 5):
+            x = getattr(self, f'layer{i}')(x)
+        return x
+
+
+def load_torchvision_weights(resnet: ResNet, state_dict: dict[str, torch.Tensor]) -> None:
+    """Load a torchvision ResNet state dict (the ``fc.*`` classifier keys are ignored).
+
+    Raises:
+        CheckpointError: naming missing or unexpected keys, or the first shape mismatch.
+    """
+    state = {k: v for k, v in state_dict.items() if not k.startswith('fc.')}
+    own = resnet.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise CheckpointError(f'ResNet weights do not match: missing {missing[:5]}, '
+                              f'unexpected {unexpected[:5]}')
+    for key, value in state.items():
+        if value.shape != own[key].shape:
+            raise CheckpointError(f'ResNet weight {key!r} has shape {tuple(value.shape)}, '
+                                  f'expected {tuple(own[key].shape)}')
+    resnet.load_state_dict(state)

@@ -1,0 +1,357 @@
+"""The model configuration: one tree of frozen dataclasses, named presets, YAML round trip.
+
+Every alternative the paper ablates (query scheme, query fusion, feature aggregation and its
+position) is a plain string field here, checked in ``__post_init__`` against the tuples below,
+and wired in exactly one place, :func:`insmapper_ros.model.insmapper.build_model`.
+
+Presets:
+    ``paper_r50``: exactly the paper setting (spec/MODEL.md section 2): 6 cameras, 480x800
+        input, ResNet-50, GKT view transform, BEV 200x100, 6 decoder layers, 50 x 20 queries,
+        4 classes.
+    ``small``: a CPU-friendly InsMapper for this project's own training and demo (ResNet-18,
+        smaller input, BEV and decoder; sizes picked by measurement, see docs/model.md). All
+        three InsMapper modules stay on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from insmapper_ros.errors import ConfigError
+
+QUERY_SCHEMES = ('basic', 'hierarchical', 'hybrid')
+QUERY_FUSIONS = ('none', 'mean', 'ffn', 'attention')
+AGGREGATIONS = ('off', 'vanilla', 'inner')
+AGGREGATION_POSITIONS = ('after_cross', 'before_cross')
+RESNET_DEPTHS = (18, 34, 50, 101)
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f'{name} = {value!r} is not one of {list(choices)}')
+
+
+def _check_positive(name: str, value: int | float) -> None:
+    if not value > 0:
+        raise ConfigError(f'{name} = {value!r} must be > 0')
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """Camera input of the network (spec/MODEL.md section 2, "input").
+
+    Attributes:
+        num_cameras: N, cameras per frame; each gets its own learned camera embedding.
+        height: H of the padded network input in pixels.
+        width: W of the padded network input in pixels. An image is scaled by
+            ``min(H / h, W / w)`` and padded at the bottom/right.
+        mean: per-channel RGB mean on the 0-255 scale (ImageNet).
+        std: per-channel RGB std on the 0-255 scale (ImageNet).
+    """
+
+    num_cameras: int = 6
+    height: int = 480
+    width: int = 800
+    mean: tuple[float, float, float] = (123.675, 116.28, 103.53)
+    std: tuple[float, float, float] = (58.395, 57.12, 57.375)
+
+    def __post_init__(self) -> None:
+        """Validate sizes."""
+        for name in ('num_cameras', 'height', 'width'):
+            _check_positive(f'input.{name}', getattr(self, name))
+        if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) <= 0:
+            raise ConfigError(f'input.mean/std must be 3 values, std > 0: {self.mean}, {self.std}')
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """ResNet backbone, C5 only (stride 32).
+
+    Attributes:
+        depth: ResNet depth, one of 18, 34, 50, 101.
+        frozen_stages: stem plus this many residual stages get no gradient (paper: 1).
+        norm_eval: keep every BatchNorm in eval mode during training (paper: True).
+    """
+
+    depth: int = 50
+    frozen_stages: int = 1
+    norm_eval: bool = True
+
+    def __post_init__(self) -> None:
+        """Validate the depth and frozen stages."""
+        if self.depth not in RESNET_DEPTHS:
+            raise ConfigError(f'backbone.depth = {self.depth!r} is not one of {RESNET_DEPTHS}')
+        if not 0 <= self.frozen_stages <= 4:
+            raise ConfigError(f'backbone.frozen_stages = {self.frozen_stages!r} not in 0..4')
+
+
+@dataclass(frozen=True)
+class ViewTransformConfig:
+    """GKT view transformer (spec/MODEL.md section 2, "view transform").
+
+    Attributes:
+        bev_x: X, BEV cells along base_link x (paper 200).
+        bev_y: Y, BEV cells along base_link y (paper 100).
+        num_layers: encoder layers (paper 1).
+        pillar_heights_m: z of the pillar points above the base_link origin, one GKT head each.
+        kernel_rows: rows of the gathered kernel around the projected pixel (paper 3).
+        kernel_cols: columns of the kernel (paper 5).
+        self_attn_heads: heads of the BEV deformable self-attention.
+        self_attn_points: sampling points per head of the BEV deformable self-attention.
+    """
+
+    bev_x: int = 200
+    bev_y: int = 100
+    num_layers: int = 1
+    pillar_heights_m: tuple[float, ...] = (-1.5, -0.5, 0.5, 1.5)
+    kernel_rows: int = 3
+    kernel_cols: int = 5
+    self_attn_heads: int = 8
+    self_attn_points: int = 4
+
+    def __post_init__(self) -> None:
+        """Validate sizes; kernels must be odd so that they centre on the pixel."""
+        for name in ('bev_x', 'bev_y', 'num_layers', 'self_attn_heads', 'self_attn_points'):
+            _check_positive(f'view_transform.{name}', getattr(self, name))
+        if not self.pillar_heights_m:
+            raise ConfigError('view_transform.pillar_heights_m must not be empty')
+        for name in ('kernel_rows', 'kernel_cols'):
+            value = getattr(self, name)
+            if value <= 0 or value % 2 == 0:
+                raise ConfigError(f'view_transform.{name} = {value!r} must be odd and > 0')
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    """Instance/point queries and the InsMapper query modules (spec/MODEL.md 3.1, 3.2).
+
+    Attributes:
+        num_instances: Q = N_I, instance queries (paper 50).
+        num_points: P = n_p, points per instance (paper 20).
+        scheme: ``basic`` (DETR), ``hierarchical`` (MapTR) or ``hybrid`` (InsMapper).
+        fusion: inner-instance query fusion ``none``, ``mean``, ``ffn`` or ``attention``.
+        fusion_ffn_hidden: hidden width of the ``ffn`` fusion MLP **[our choice]**.
+    """
+
+    num_instances: int = 50
+    num_points: int = 20
+    scheme: str = 'hybrid'
+    fusion: str = 'attention'
+    fusion_ffn_hidden: int = 512
+
+    def __post_init__(self) -> None:
+        """Validate the counts and the alternatives."""
+        _check_positive('queries.num_instances', self.num_instances)
+        if self.num_points < 2:
+            raise ConfigError(f'queries.num_points = {self.num_points!r} must be >= 2')
+        _check_positive('queries.fusion_ffn_hidden', self.fusion_ffn_hidden)
+        _check_choice('queries.scheme', self.scheme, QUERY_SCHEMES)
+        _check_choice('queries.fusion', self.fusion, QUERY_FUSIONS)
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Map decoder (spec/MODEL.md section 2 "decoder" and 3.3).
+
+    Attributes:
+        num_layers: decoder layers, each with its own heads (paper 6).
+        num_heads: heads of the self-, cross- and inner-instance attention (paper 8).
+        num_points: sampling points per head of the deformable cross-attention (paper 4).
+        aggregation: inner-instance feature aggregation ``off``, ``vanilla`` or ``inner``.
+        aggregation_position: ``after_cross`` (paper) or ``before_cross`` (ablation).
+        blocking_epsilon: random-blocking probability for ``inner``, training only
+            (**[our choice]** 0.1; 0 disables blocking).
+    """
+
+    num_layers: int = 6
+    num_heads: int = 8
+    num_points: int = 4
+    aggregation: str = 'inner'
+    aggregation_position: str = 'after_cross'
+    blocking_epsilon: float = 0.1
+
+    def __post_init__(self) -> None:
+        """Validate the counts, the alternatives and epsilon."""
+        for name in ('num_layers', 'num_heads', 'num_points'):
+            _check_positive(f'decoder.{name}', getattr(self, name))
+        _check_choice('decoder.aggregation', self.aggregation, AGGREGATIONS)
+        _check_choice('decoder.aggregation_position', self.aggregation_position,
+                      AGGREGATION_POSITIONS)
+        if not 0.0 <= self.blocking_epsilon < 1.0:
+            raise ConfigError(f'decoder.blocking_epsilon = {self.blocking_epsilon!r} '
+                              'must be in [0, 1)')
+
+
+@dataclass(frozen=True)
+class AuxConfig:
+    """MapTRv2 convergence aids, off by default (not part of the InsMapper paper setting).
+
+    Attributes:
+        one_to_many_groups: extra query groups for one-to-many matching; 0 = off. Reserved
+            for the training issue: a non-zero value is rejected by ``build_model`` for now.
+        bev_seg_classes: K_seg of the auxiliary BEV segmentation head; 0 = off. When on, the
+            model adds ``extras['bev_seg']`` (B, K_seg, X, Y) logits.
+    """
+
+    one_to_many_groups: int = 0
+    bev_seg_classes: int = 0
+
+    def __post_init__(self) -> None:
+        """Validate the counts."""
+        if self.one_to_many_groups < 0 or self.bev_seg_classes < 0:
+            raise ConfigError(f'aux counts must be >= 0: {self}')
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The whole network.
+
+    Attributes:
+        preset: name of the preset this config came from (``custom`` otherwise); checkpoints
+            record it.
+        embed_dims: d, channels of BEV features and of each query half (paper 256).
+        ffn_dims: hidden width of every FFN (paper 512).
+        dropout: dropout of attention residuals and FFNs (paper 0.1).
+        num_classes: K (paper 4, MapTR order with MapTRv2's centerline).
+        bev_range_m: (x_min, x_max, y_min, y_max) of the patch in base_link metres.
+        input, backbone, view_transform, queries, decoder, aux: the sub-configs.
+    """
+
+    preset: str = 'custom'
+    embed_dims: int = 256
+    ffn_dims: int = 512
+    dropout: float = 0.1
+    num_classes: int = 4
+    bev_range_m: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0)
+    input: InputConfig = field(default_factory=InputConfig)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    view_transform: ViewTransformConfig = field(default_factory=ViewTransformConfig)
+    queries: QueryConfig = field(default_factory=QueryConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    aux: AuxConfig = field(default_factory=AuxConfig)
+
+    def __post_init__(self) -> None:
+        """Validate the shared widths and the range."""
+        for name in ('embed_dims', 'ffn_dims', 'num_classes'):
+            _check_positive(name, getattr(self, name))
+        if self.embed_dims % self.decoder.num_heads:
+            raise ConfigError(f'embed_dims = {self.embed_dims} is not divisible by '
+                              f'decoder.num_heads = {self.decoder.num_heads}')
+        heads = len(self.view_transform.pillar_heights_m)
+        if self.embed_dims % heads or self.embed_dims % self.view_transform.self_attn_heads:
+            raise ConfigError(f'embed_dims = {self.embed_dims} must be divisible by the GKT '
+                              f'heads ({heads} pillar heights) and the BEV self-attention heads')
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f'dropout = {self.dropout!r} must be in [0, 1)')
+        x0, x1, y0, y1 = self.bev_range_m
+        if not (x1 > x0 and y1 > y0):
+            raise ConfigError(f'bev_range_m = {self.bev_range_m} is empty')
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        """A copy with top-level fields replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+
+PRESETS: dict[str, ModelConfig] = {
+    'paper_r50': ModelConfig(preset='paper_r50'),
+    'small': ModelConfig(
+        preset='small',
+        embed_dims=128,
+        ffn_dims=256,
+        input=InputConfig(height=192, width=352),
+        backbone=BackboneConfig(depth=18),
+        view_transform=ViewTransformConfig(bev_x=80, bev_y=40, self_attn_heads=4),
+        queries=QueryConfig(num_instances=50, num_points=20, fusion_ffn_hidden=256),
+        decoder=DecoderConfig(num_layers=3, num_heads=4),
+    ),
+}
+
+
+def preset(name: str) -> ModelConfig:
+    """The named preset config.
+
+    Raises:
+        ConfigError: for an unknown name, listing the known ones.
+    """
+    if name not in PRESETS:
+        raise ConfigError(f'unknown model preset {name!r}; known: {sorted(PRESETS)}')
+    return PRESETS[name]
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A plain nested dict (lists for tuples) of a config dataclass, ready for YAML/JSON."""
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+    return plain(config)
+
+
+def _convert(path: str, value: Any, hint: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, path)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f'{path} must be a list, got {value!r}')
+        return tuple(float(v) if typing.get_args(hint)[0] is float else v for v in value)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint in (int, float, str, bool) and not isinstance(value, hint):
+        raise ConfigError(f'{path} must be {hint.__name__}, got {value!r}')
+    if hint is int and isinstance(value, bool):
+        raise ConfigError(f'{path} must be int, got {value!r}')
+    return value
+
+
+def _from_dict(cls: type, data: Any, path: str = '') -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path or "config"} must be a mapping, got {type(data).__name__}')
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        key = f'{path}.{unknown[0]}' if path else unknown[0]
+        raise ConfigError(f'unknown config key {key!r}; known here: {sorted(names)}')
+    kwargs = {k: _convert(f'{path + "." if path else ""}{k}', v, hints[k])
+              for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """Build a :class:`ModelConfig` from a nested dict; missing keys take their defaults.
+
+    Raises:
+        ConfigError: naming the first unknown key or the bad value.
+    """
+    try:
+        return _from_dict(ModelConfig, data)
+    except TypeError as err:
+        raise ConfigError(f'invalid model config: {err}') from err
+
+
+def load_config(path: str | Path) -> ModelConfig:
+    """Read a YAML model config; missing keys take the :class:`ModelConfig` defaults.
+
+    Raises:
+        ConfigError: when the file is missing, not YAML, or has unknown keys / bad values.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f'cannot read model config {str(path)!r}: {err}') from err
+    return config_from_dict(data if data is not None else {})
+
+
+def save_config(config: ModelConfig, path: str | Path) -> None:
+    """Write the full resolved config as YAML (every field, so it reloads identically)."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))

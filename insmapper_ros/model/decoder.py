@@ -1,0 +1,119 @@
+"""Map decoder with iterative point refinement (spec/MODEL.md section 2 "decoder", 3.3).
+
+Each layer (post-norm): self-attention over all Q*P queries -> deformable cross-attention on the
+BEV -> inner-instance feature aggregation -> FFN; the aggregation moves before the
+cross-attention with ``aggregation_position = 'before_cross'`` and is absent with ``off``.
+After each layer its regression head adds an offset to the inverse-sigmoid of the current
+reference points; the sigmoid of that is the layer's prediction and, detached, the next layer's
+reference (MapTR / Deformable-DETR box refinement).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from insmapper_ros.model.aggregation import FeatureAggregation
+from insmapper_ros.model.deformable_attention import DeformableAttention
+from insmapper_ros.model.heads import RegressionHead, inverse_sigmoid
+
+
+class DecoderLayer(nn.Module):
+    """One decoder layer.
+
+    Args:
+        embed_dims: d.
+        ffn_dims: FFN hidden width.
+        num_heads: heads of every attention.
+        num_points: sampling points per head of the cross-attention.
+        aggregation: a :class:`FeatureAggregation` or None (``off``).
+        aggregation_before_cross: place the aggregation before the cross-attention.
+        dropout: dropout.
+    """
+
+    def __init__(self, embed_dims: int, ffn_dims: int, num_heads: int, num_points: int,
+                 aggregation: FeatureAggregation | None, aggregation_before_cross: bool,
+                 dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(embed_dims, num_heads, dropout=dropout,
+                                               batch_first=True)
+        self.self_dropout = nn.Dropout(dropout)
+        self.norm_self = nn.LayerNorm(embed_dims)
+        self.cross_attn = DeformableAttention(embed_dims, num_heads, num_points, dropout)
+        self.norm_cross = nn.LayerNorm(embed_dims)
+        self.aggregation = aggregation
+        self.aggregation_before_cross = aggregation_before_cross
+        self.norm_aggregation = nn.LayerNorm(embed_dims) if aggregation is not None else None
+        self.ffn = nn.Sequential(nn.Linear(embed_dims, ffn_dims), nn.ReLU(inplace=True),
+                                 nn.Dropout(dropout), nn.Linear(ffn_dims, embed_dims),
+                                 nn.Dropout(dropout))
+        self.norm_ffn = nn.LayerNorm(embed_dims)
+
+    def _aggregate(self, content: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
+        if self.aggregation is None:
+            return content
+        return self.norm_aggregation(self.aggregation(content, query_pos))
+
+    def forward(self, content: torch.Tensor, query_pos: torch.Tensor, bev: torch.Tensor,
+                bev_shape: tuple[int, int], reference_points: torch.Tensor) -> torch.Tensor:
+        """Update the query content.
+
+        Args:
+            content: (B, Q*P, d).
+            query_pos: (B, Q*P, d).
+            bev: (B, Y*X, d) BEV features, row-major over y.
+            bev_shape: (Y, X).
+            reference_points: (B, Q*P, 2) normalised (x_norm, y_norm).
+
+        Returns:
+            (B, Q*P, d).
+        """
+        qk = content + query_pos
+        attn = self.self_attn(qk, qk, content, need_weights=False)[0]
+        content = self.norm_self(content + self.self_dropout(attn))
+        if self.aggregation_before_cross:
+            content = self._aggregate(content, query_pos)
+        content = self.norm_cross(self.cross_attn(content, query_pos, bev, bev_shape,
+                                                  reference_points))
+        if not self.aggregation_before_cross:
+            content = self._aggregate(content, query_pos)
+        return self.norm_ffn(content + self.ffn(content))
+
+
+class MapDecoder(nn.Module):
+    """Stack of decoder layers with iterative refinement.
+
+    Args:
+        layers: the decoder layers.
+        reg_heads: one regression head per layer.
+    """
+
+    def __init__(self, layers: list[DecoderLayer], reg_heads: list[RegressionHead]) -> None:
+        super().__init__()
+        assert len(layers) == len(reg_heads)
+        self.layers = nn.ModuleList(layers)
+        self.reg_heads = nn.ModuleList(reg_heads)
+
+    def forward(self, content: torch.Tensor, query_pos: torch.Tensor, bev: torch.Tensor,
+                bev_shape: tuple[int, int],
+                reference_points: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Run all layers.
+
+        Args:
+            content: (B, Q*P, d) content part of the queries.
+            query_pos: (B, Q*P, d) positional part.
+            bev: (B, Y*X, d).
+            bev_shape: (Y, X).
+            reference_points: (B, Q*P, 2) initial normalised references.
+
+        Returns:
+            per layer: the (B, Q*P, d) features and the (B, Q*P, 2) normalised points.
+        """
+        features, points = [], []
+        for layer, reg_head in zip(self.layers, self.reg_heads, strict=True):
+            content = layer(content, query_pos, bev, bev_shape, reference_points)
+            new_points = (reg_head(content) + inverse_sigmoid(reference_points)).sigmoid()
+            features.append(content)
+            points.append(new_points)
+            reference_points = new_points.detach()
+        return features, points

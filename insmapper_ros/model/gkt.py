@@ -1,0 +1,251 @@
+"""GKT view transformer (geometry-guided kernel attention, MapTR's ``GKT`` encoder).
+
+One encoder layer (spec/MODEL.md section 2): learned BEV queries (Y x X x d) plus a learned
+positional encoding; a deformable self-attention on the BEV; for each BEV cell its pillar points
+(one per configured height, one attention head each) are projected into every camera; around the
+projected feature-map cell a fixed kernel (3 x 5) is gathered and combined with learned softmax
+weights; per-camera results are summed over the cameras that see the cell and divided by the hit
+count; output projection, dropout, residual, post-norm; FFN.
+
+BEV layout used throughout the model: (B, d, Y, X), i.e. rows along base_link y and columns
+along base_link x, so that a normalised point (x_norm, y_norm) is directly a ``grid_sample``
+location. Cell centres are at ``(i + 0.5) / size``.
+
+Choices where MapTR / the paper leave room **[our choice]**:
+- the projected feature cell is ``floor(u_norm * w)`` (the cell whose centre is nearest with the
+  ``align_corners=False`` convention); kernel positions outside the feature map are clamped to
+  its border (as MapTR clamps);
+- a head (pillar height) whose point is behind the camera (depth <= 0.1 m) or outside the padded
+  input image contributes zero for that camera; a camera "sees" a cell when any head is valid.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from insmapper_ros.model.deformable_attention import DeformableAttention
+
+_MIN_DEPTH_M = 0.1
+
+
+def gkt_gather(value: torch.Tensor, index: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Kernel gather of one camera: for each query and head, a weighted sum of feature cells.
+
+    Args:
+        value: (h * w, M, D) per-head image features of one camera, flattened row-major.
+        index: (L, M, T) long flat cell indices (row * w + col), T kernel positions.
+        weights: (L, M, T) weights.
+
+    Returns:
+        (L, M, D).
+    """
+    heads = torch.arange(value.shape[1], device=value.device)
+    out = value.new_zeros(index.shape[0], value.shape[1], value.shape[2])
+    # one kernel position at a time keeps memory at (L, M, D) instead of (L, M, T, D)
+    for t in range(index.shape[2]):
+        out += value[index[:, :, t], heads] * weights[:, :, t, None]
+    return out
+
+
+def project_points(points: torch.Tensor, projections: torch.Tensor,
+                   image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project base_link points into every camera.
+
+    Args:
+        points: (L, Z, 3) base_link metres.
+        projections: (B, N, 4, 4) base_link homogeneous -> pixel (u*z, v*z, z, 1) of the input.
+        image_size: (H, W) of the padded input.
+
+    Returns:
+        uv_norm (B, N, L, Z, 2) pixel / (W, H), and valid (B, N, L, Z) bool (in front, inside).
+    """
+    homog = torch.cat([points, points.new_ones(points.shape[:-1] + (1,))], -1)
+    cam = torch.einsum('bnij,lzj->bnlzi', projections.to(points.dtype), homog)
+    depth = cam[..., 2]
+    uv = cam[..., :2] / depth.clamp(min=_MIN_DEPTH_M)[..., None]
+    height, width = image_size
+    uv_norm = uv / torch.tensor([width, height], dtype=uv.dtype, device=uv.device)
+    valid = (depth > _MIN_DEPTH_M) & (uv_norm > 0).all(-1) & (uv_norm < 1).all(-1)
+    return uv_norm, valid
+
+
+class GeometryKernelAttention(nn.Module):
+    """GKT cross-attention from BEV queries to multi-camera features.
+
+    Args:
+        embed_dims: d.
+        num_heads: M, equal to the number of pillar heights.
+        kernel_size: (rows, cols), both odd.
+        dropout: dropout before the residual.
+    """
+
+    def __init__(self, embed_dims: int, num_heads: int, kernel_size: tuple[int, int],
+                 dropout: float = 0.1) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        rows, cols = kernel_size
+        dr, dc = torch.meshgrid(torch.arange(rows) - rows // 2, torch.arange(cols) - cols // 2,
+                                indexing='ij')
+        self.register_buffer('kernel_offsets', torch.stack([dc, dr], -1).view(-1, 2),
+                             persistent=False)  # (T, 2) (col, row)
+        self.attention_weights = nn.Linear(embed_dims, num_heads * rows * cols)
+        self.value_proj = nn.Linear(embed_dims, embed_dims)
+        self.output_proj = nn.Linear(embed_dims, embed_dims)
+        self.dropout = nn.Dropout(dropout)
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        nn.init.xavier_uniform_(self.value_proj.weight)
+        nn.init.zeros_(self.value_proj.bias)
+        nn.init.xavier_uniform_(self.output_proj.weight)
+        nn.init.zeros_(self.output_proj.bias)
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, features: torch.Tensor,
+                uv_norm: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Gather image features for every BEV query.
+
+        Args:
+            query: (B, L, d) BEV content (the residual).
+            query_pos: (B, L, d) BEV positional encoding.
+            features: (B, N, d, h, w) camera features (camera embeddings already added).
+            uv_norm: (B, N, L, M, 2) projected pillar points, normalised (u / W, v / H).
+            valid: (B, N, L, M) bool.
+
+        Returns:
+            (B, L, d).
+        """
+        batch, cams, dims, h, w = features.shape
+        queries = query.shape[1]
+        heads = self.num_heads
+        weights = self.attention_weights(query + query_pos)
+        weights = weights.view(batch, queries, heads, -1).softmax(-1)  # (B, L, M, T)
+        # (B, N, d, h, w) -> (B, N, h*w, M, D)
+        value = self.value_proj(features.flatten(3).transpose(2, 3))
+        value = value.view(batch, cams, h * w, heads, dims // heads)
+        size = torch.tensor([w, h], dtype=uv_norm.dtype, device=uv_norm.device)
+        cell = torch.floor(uv_norm * size).long()  # (B, N, L, M, 2) (col, row)
+        out = query.new_zeros(batch, queries, heads, dims // heads)
+        hits = query.new_zeros(batch, queries)
+        for b in range(batch):
+            for n in range(cams):
+                seen = valid[b, n].any(-1)  # (L,)
+                rows = seen.nonzero(as_tuple=True)[0]
+                if rows.numel() == 0:
+                    continue
+                # (L', M, 1, 2) + (T, 2) -> (L', M, T, 2)
+                pos = cell[b, n, rows][:, :, None, :] + self.kernel_offsets
+                col = pos[..., 0].clamp(0, w - 1)
+                row = pos[..., 1].clamp(0, h - 1)
+                head_valid = valid[b, n, rows].to(weights.dtype)[:, :, None]  # (L', M, 1)
+                out[b, rows] += gkt_gather(value[b, n], row * w + col,
+                                           weights[b, rows] * head_valid)
+                hits[b, rows] += 1.0
+        out = out.flatten(2) / hits.clamp(min=1.0)[..., None]
+        return query + self.dropout(self.output_proj(out))
+
+
+class GKTEncoderLayer(nn.Module):
+    """BEV deformable self-attention -> norm -> GKT cross-attention -> norm -> FFN -> norm."""
+
+    def __init__(self, embed_dims: int, ffn_dims: int, self_attn_heads: int,
+                 self_attn_points: int, num_gkt_heads: int, kernel_size: tuple[int, int],
+                 dropout: float) -> None:
+        super().__init__()
+        self.self_attn = DeformableAttention(embed_dims, self_attn_heads, self_attn_points,
+                                             dropout)
+        self.norm1 = nn.LayerNorm(embed_dims)
+        self.cross_attn = GeometryKernelAttention(embed_dims, num_gkt_heads, kernel_size,
+                                                  dropout)
+        self.norm2 = nn.LayerNorm(embed_dims)
+        self.ffn = nn.Sequential(nn.Linear(embed_dims, ffn_dims), nn.ReLU(inplace=True),
+                                 nn.Dropout(dropout), nn.Linear(ffn_dims, embed_dims),
+                                 nn.Dropout(dropout))
+        self.norm3 = nn.LayerNorm(embed_dims)
+
+    def forward(self, bev: torch.Tensor, bev_pos: torch.Tensor, bev_shape: tuple[int, int],
+                bev_ref: torch.Tensor, features: torch.Tensor, uv_norm: torch.Tensor,
+                valid: torch.Tensor) -> torch.Tensor:
+        """(B, Y*X, d) BEV queries -> (B, Y*X, d); see :class:`GeometryKernelAttention`."""
+        bev = self.norm1(self.self_attn(bev, bev_pos, bev, bev_shape, bev_ref))
+        bev = self.norm2(self.cross_attn(bev, bev_pos, features, uv_norm, valid))
+        return self.norm3(bev + self.ffn(bev))
+
+
+class GKTViewTransformer(nn.Module):
+    """Camera features -> BEV features.
+
+    Args:
+        embed_dims: d.
+        ffn_dims: FFN hidden width.
+        bev_x: X cells along base_link x.
+        bev_y: Y cells along base_link y.
+        bev_range_m: (x_min, x_max, y_min, y_max).
+        pillar_heights_m: z of the pillar points, one GKT head each.
+        kernel_size: (rows, cols).
+        num_layers: encoder layers.
+        num_cameras: N, for the learned camera embeddings.
+        self_attn_heads: heads of the BEV self-attention.
+        self_attn_points: points per head of the BEV self-attention.
+        dropout: dropout.
+    """
+
+    def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,
+                 bev_range_m: tuple[float, float, float, float],
+                 pillar_heights_m: tuple[float, ...], kernel_size: tuple[int, int],
+                 num_layers: int, num_cameras: int, self_attn_heads: int,
+                 self_attn_points: int, dropout: float) -> None:
+        super().__init__()
+        self.bev_shape = (bev_y, bev_x)
+        self.bev_queries = nn.Embedding(bev_y * bev_x, embed_dims)
+        # MapTR's LearnedPositionalEncoding: half the channels from x, half from y
+        self.pos_x = nn.Embedding(bev_x, embed_dims // 2)
+        self.pos_y = nn.Embedding(bev_y, embed_dims - embed_dims // 2)
+        self.cams_embeds = nn.Parameter(torch.empty(num_cameras, embed_dims).normal_())
+        self.layers = nn.ModuleList(
+            GKTEncoderLayer(embed_dims, ffn_dims, self_attn_heads, self_attn_points,
+                            len(pillar_heights_m), kernel_size, dropout)
+            for _ in range(num_layers))
+        x0, x1, y0, y1 = bev_range_m
+        ref_x = (torch.arange(bev_x, dtype=torch.float32) + 0.5) / bev_x
+        ref_y = (torch.arange(bev_y, dtype=torch.float32) + 0.5) / bev_y
+        grid_y, grid_x = torch.meshgrid(ref_y, ref_x, indexing='ij')  # (Y, X)
+        ref = torch.stack([grid_x, grid_y], -1).view(-1, 2)  # (Y*X, 2) row-major over y
+        self.register_buffer('bev_ref', ref, persistent=False)
+        heights = torch.tensor(pillar_heights_m, dtype=torch.float32)
+        xy_m = ref * torch.tensor([x1 - x0, y1 - y0]) + torch.tensor([x0, y0])
+        pillars = torch.cat([xy_m[:, None, :].expand(-1, len(heights), 2),
+                             heights[None, :, None].expand(len(ref), -1, 1)], -1)
+        self.register_buffer('pillar_points_m', pillars, persistent=False)  # (Y*X, Z, 3)
+
+    def positional_encoding(self) -> torch.Tensor:
+        """(Y*X, d) learned positional encoding, row-major over y."""
+        bev_y, bev_x = self.bev_shape
+        pos = torch.cat([self.pos_x.weight[None, :, :].expand(bev_y, -1, -1),
+                         self.pos_y.weight[:, None, :].expand(-1, bev_x, -1)], -1)
+        return pos.flatten(0, 1)
+
+    def forward(self, features: torch.Tensor, projections: torch.Tensor,
+                image_size: tuple[int, int]) -> torch.Tensor:
+        """Lift camera features to the BEV.
+
+        Args:
+            features: (B, N, d, h, w) neck features.
+            projections: (B, N, 4, 4) base_link -> input pixels.
+            image_size: (H, W) of the padded network input.
+
+        Returns:
+            (B, d, Y, X) BEV features.
+        """
+        batch, cams = features.shape[:2]
+        if cams != self.cams_embeds.shape[0]:
+            raise ValueError(f'got {cams} cameras, the model has {self.cams_embeds.shape[0]}')
+        features = features + self.cams_embeds.to(features.dtype)[None, :, :, None, None]
+        uv_norm, valid = project_points(self.pillar_points_m.to(features.dtype), projections,
+                                        image_size)
+        bev = self.bev_queries.weight.to(features.dtype)[None].expand(batch, -1, -1)
+        pos = self.positional_encoding().to(features.dtype)[None].expand(batch, -1, -1)
+        ref = self.bev_ref.to(features.dtype)[None].expand(batch, -1, -1)
+        for layer in self.layers:
+            bev = layer(bev, pos, self.bev_shape, ref, features, uv_norm, valid)
+        # (B, Y*X, d) -> (B, d, Y, X)
+        return bev.transpose(1, 2).reshape(batch, -1, *self.bev_shape)

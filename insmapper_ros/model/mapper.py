@@ -1,0 +1,194 @@
+"""``Mapper``: the inference entry point used by the ROS node, demos and evaluation.
+
+One frame in (RGB uint8 images of any size, per-camera intrinsics and ``base_link <- optical``
+extrinsics), map elements in ``base_link`` out. Preprocessing (resize, pad, normalise, intrinsics
+change) happens inside, once; :meth:`Mapper.predict_raw` returns the raw :class:`ModelOutput`
+and :attr:`Mapper.last_timing` splits the time of the last call into preprocessing, model and
+decoding.
+
+Precision: ``fp32`` everywhere; ``bf16`` runs the model under ``torch.autocast`` (CPU or CUDA);
+``fp16`` needs CUDA and is refused on CPU with a :class:`ConfigError` (CPU half-precision kernels
+are slow or missing).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from insmapper_ros.errors import ConfigError
+from insmapper_ros.map_element import MapElement
+from insmapper_ros.model.checkpoint import load_model
+from insmapper_ros.model.config import ModelConfig
+from insmapper_ros.model.insmapper import InsMapper, build_model
+from insmapper_ros.model.outputs import LayerOutput, ModelOutput
+from insmapper_ros.model.postprocess import bev_range_of, postprocess
+from insmapper_ros.model.preprocess import preprocess_frame
+
+DEVICES = ('auto', 'cpu', 'cuda')
+PRECISIONS = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Milliseconds spent in the last call, by stage (``decode_ms`` 0 for ``predict_raw``)."""
+
+    preprocess_ms: float
+    model_ms: float
+    decode_ms: float
+
+    @property
+    def total_ms(self) -> float:
+        """Sum of the stages."""
+        return self.preprocess_ms + self.model_ms + self.decode_ms
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` / ``cpu`` / ``cuda`` (or ``cuda:<i>``) -> a torch device.
+
+    Raises:
+        ConfigError: for an unknown name, or ``cuda`` without a CUDA device.
+    """
+    base = device.split(':', 1)[0]
+    if base not in DEVICES or (base != 'cuda' and ':' in device):
+        raise ConfigError(f'device = {device!r} is not one of {list(DEVICES)}')
+    if base == 'auto':
+        return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
+    if base == 'cuda' and not torch.cuda.is_available():
+        raise ConfigError(f'device = {device!r} but CUDA is not available')
+    return torch.device(device)
+
+
+class Mapper:
+    """A ready-to-run model on a device at a precision; build with a ``from_*`` constructor.
+
+    Args:
+        model: the network (moved to ``device`` and put in eval mode).
+        device: ``auto``, ``cpu`` or ``cuda``.
+        precision: ``fp32``, ``fp16`` (CUDA only) or ``bf16``.
+    """
+
+    def __init__(self, model: InsMapper, device: str = 'auto', precision: str = 'fp32') -> None:
+        if precision not in PRECISIONS:
+            raise ConfigError(f'precision = {precision!r} is not one of {list(PRECISIONS)}')
+        self._device = resolve_device(device)
+        if precision == 'fp16' and self._device.type != 'cuda':
+            raise ConfigError("precision = 'fp16' needs a CUDA device; on CPU use 'fp32' or "
+                              "'bf16'")
+        self._precision = precision
+        self._model = model.to(self._device).eval()
+        self.last_timing = Timing(0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = 'auto', precision: str = 'fp32',
+                        expected_preset: str | None = None) -> Mapper:
+        """Load a checkpoint (see :func:`insmapper_ros.model.checkpoint.load_model`)."""
+        return cls(load_model(path, expected_preset), device, precision)
+
+    @classmethod
+    def from_config(cls, config: ModelConfig, device: str = 'auto', precision: str = 'fp32',
+                    seed: int | None = 0) -> Mapper:
+        """A model with fresh (random, seeded) weights, for tests, demos and benchmarks."""
+        if seed is not None:
+            torch.manual_seed(seed)
+        return cls(build_model(config), device, precision)
+
+    @property
+    def config(self) -> ModelConfig:
+        """The model config."""
+        return self._model.config
+
+    @property
+    def device(self) -> torch.device:
+        """The device the model runs on."""
+        return self._device
+
+    @property
+    def precision(self) -> str:
+        """``fp32``, ``fp16`` or ``bf16``."""
+        return self._precision
+
+    @property
+    def model(self) -> InsMapper:
+        """The underlying network (eval mode)."""
+        return self._model
+
+    def _autocast(self) -> AbstractContextManager:
+        if self._precision == 'fp32':
+            return nullcontext()
+        return torch.autocast(self._device.type, dtype=PRECISIONS[self._precision])
+
+    def _sync(self) -> None:
+        if self._device.type == 'cuda':
+            torch.cuda.synchronize(self._device)
+
+    def predict_raw(self, images: Sequence[np.ndarray],
+                    intrinsics: Sequence[np.ndarray] | np.ndarray,
+                    base_from_optical: Sequence[np.ndarray] | np.ndarray) -> ModelOutput:
+        """Run the network on one frame; returns the raw output (batch of 1, float32, CPU).
+
+        Args:
+            images: N RGB uint8 (h, w, 3) arrays, any size, in the model's camera order.
+            intrinsics: N (3, 3) pixel intrinsics of those images.
+            base_from_optical: N (4, 4) ``base_link <- optical`` transforms.
+
+        Raises:
+            InputError: wrong camera count, image dtype or shape (naming the camera index).
+            CalibrationError: invalid intrinsics or extrinsics (naming the camera index).
+        """
+        start = time.perf_counter()
+        image_tensor, projections = preprocess_frame(images, intrinsics, base_from_optical,
+                                                     self.config.input)
+        image_tensor = image_tensor[None].to(self._device, non_blocking=True)
+        projections = projections[None].to(self._device, non_blocking=True)
+        self._sync()
+        model_start = time.perf_counter()
+        with torch.inference_mode(), self._autocast():
+            output = self._model(image_tensor, projections)
+        output = _to_float_cpu(output)
+        model_end = time.perf_counter()
+        self.last_timing = Timing((model_start - start) * 1e3, (model_end - model_start) * 1e3,
+                                  0.0)
+        return output
+
+    def predict(self, images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
+                base_from_optical: Sequence[np.ndarray] | np.ndarray,
+                score_threshold: float | None = None,
+                max_elements: int | None = None) -> list[MapElement]:
+        """Map elements in ``base_link`` for one frame, sorted by descending score.
+
+        Args:
+            images: N RGB uint8 (h, w, 3) arrays, any size, in the model's camera order.
+            intrinsics: N (3, 3) pixel intrinsics of those images.
+            base_from_optical: N (4, 4) ``base_link <- optical`` transforms.
+            score_threshold: keep elements scoring at least this; None keeps the whole top-k.
+            max_elements: top-k size (default 50).
+
+        Raises:
+            InputError: invalid images, camera count, threshold or ``max_elements``.
+            CalibrationError: invalid intrinsics or extrinsics.
+        """
+        output = self.predict_raw(images, intrinsics, base_from_optical)
+        start = time.perf_counter()
+        elements = postprocess(output, bev_range_of(self.config.bev_range_m), score_threshold,
+                               max_elements)[0]
+        self.last_timing = Timing(self.last_timing.preprocess_ms, self.last_timing.model_ms,
+                                  (time.perf_counter() - start) * 1e3)
+        return elements
+
+
+def _to_float_cpu(output: ModelOutput) -> ModelOutput:
+    def conv(t: torch.Tensor) -> torch.Tensor:
+        return t.float().cpu()
+
+    return ModelOutput(
+        pred_logits=conv(output.pred_logits), pred_points=conv(output.pred_points),
+        aux_outputs=[LayerOutput(conv(a.pred_logits), conv(a.pred_points))
+                     for a in output.aux_outputs],
+        extras={k: conv(v) for k, v in output.extras.items()})

@@ -1,0 +1,121 @@
+"""Frame preprocessing shared by :class:`~insmapper_ros.model.mapper.Mapper` and the trainer.
+
+One frame = N RGB uint8 images of any size, their 3x3 intrinsics and 4x4 ``base_link <- optical``
+extrinsics. Each image is scaled by ``s = min(H / h, W / w)`` (bilinear, as mmcv's ``imrescale``),
+ImageNet-normalised and padded with zeros (in normalised space, as MapTR pads after normalising)
+at the bottom/right to the network input H x W. The intrinsics scale with the resize
+(``fx, cx`` by the width ratio, ``fy, cy`` by the height ratio, MapTR's convention). The projection
+``base_link -> input pixels`` is ``[[K', 0], [0, 1]] @ inv(base_from_optical)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from insmapper_ros.errors import CalibrationError, InputError
+from insmapper_ros.geometry import invert_transform
+from insmapper_ros.model.config import InputConfig
+
+_ORTHONORMAL_TOL = 1e-3
+
+
+def validate_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
+                   base_from_optical: Sequence[np.ndarray] | np.ndarray,
+                   num_cameras: int) -> tuple[np.ndarray, np.ndarray]:
+    """Check one frame's inputs; returns (N, 3, 3) K and (N, 4, 4) extrinsics as float64.
+
+    Raises:
+        InputError: wrong camera count, or an image that is not an HxWx3 uint8 array (the
+            message names the camera index and the offending shape / dtype).
+        CalibrationError: non-finite or degenerate intrinsics or extrinsics, naming the camera
+            index and the value.
+    """
+    if len(images) != num_cameras:
+        raise InputError(f'got {len(images)} images, the model expects {num_cameras} cameras')
+    if len(intrinsics) != num_cameras or len(base_from_optical) != num_cameras:
+        raise CalibrationError(f'got {len(intrinsics)} intrinsics and {len(base_from_optical)} '
+                               f'extrinsics for {num_cameras} cameras')
+    for i, image in enumerate(images):
+        if not isinstance(image, np.ndarray):
+            raise InputError(f'camera {i}: image must be a numpy array, '
+                             f'got {type(image).__name__}')
+        if image.dtype != np.uint8:
+            raise InputError(f'camera {i}: image dtype must be uint8, got {image.dtype}')
+        if image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 1:
+            raise InputError(f'camera {i}: image must be HxWx3 RGB, got shape {image.shape}')
+    ks, extrinsics = [], []
+    for i, (k, t) in enumerate(zip(intrinsics, base_from_optical, strict=True)):
+        k = np.asarray(k, dtype=np.float64)
+        t = np.asarray(t, dtype=np.float64)
+        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise CalibrationError(f'camera {i}: invalid intrinsics {k.tolist()}')
+        if k[2].tolist() != [0.0, 0.0, 1.0]:
+            raise CalibrationError(f'camera {i}: intrinsics last row must be [0, 0, 1], '
+                                   f'got {k[2].tolist()}')
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise CalibrationError(f'camera {i}: invalid base_from_optical {t.tolist()}')
+        rotation = t[:3, :3]
+        if (t[3].tolist() != [0.0, 0.0, 0.0, 1.0]
+                or np.abs(rotation @ rotation.T - np.eye(3)).max() > _ORTHONORMAL_TOL
+                or np.linalg.det(rotation) < 0):
+            raise CalibrationError(f'camera {i}: base_from_optical is not a rigid transform: '
+                                   f'{t.tolist()}')
+        ks.append(k)
+        extrinsics.append(t)
+    return np.stack(ks), np.stack(extrinsics)
+
+
+def resize_scale(height: int, width: int, input_config: InputConfig) -> float:
+    """Scale that fits an ``height x width`` image into the network input."""
+    return min(input_config.height / height, input_config.width / width)
+
+
+def projection_matrices(intrinsics: np.ndarray, base_from_optical: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) input-pixel K and (N, 4, 4) base_link <- optical -> (N, 4, 4) projections."""
+    out = np.zeros((len(intrinsics), 4, 4))
+    for i, (k, t) in enumerate(zip(intrinsics, base_from_optical, strict=True)):
+        viewpad = np.eye(4)
+        viewpad[:3, :3] = k
+        out[i] = viewpad @ invert_transform(t)
+    return out
+
+
+def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
+                     base_from_optical: Sequence[np.ndarray] | np.ndarray,
+                     input_config: InputConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Turn one frame into model tensors (validated first, see :func:`validate_frame`).
+
+    Args:
+        images: N RGB uint8 (h_i, w_i, 3) arrays, any size.
+        intrinsics: N (3, 3) pixel intrinsics of those images.
+        base_from_optical: N (4, 4) transforms ``base_link <- optical``.
+        input_config: the network input (size, camera count, normalisation).
+
+    Returns:
+        images (N, 3, H, W) float32 normalised and padded, and projections (N, 4, 4) float32
+        base_link homogeneous -> input pixels; add the batch dimension to feed the model.
+    """
+    ks, extrinsics = validate_frame(images, intrinsics, base_from_optical,
+                                    input_config.num_cameras)
+    height, width = input_config.height, input_config.width
+    mean = np.asarray(input_config.mean, dtype=np.float32)
+    inv_std = 1.0 / np.asarray(input_config.std, dtype=np.float32)
+    out = np.zeros((len(images), 3, height, width), dtype=np.float32)
+    scaled_k = ks.copy()
+    for i, image in enumerate(images):
+        h, w = image.shape[:2]
+        scale = resize_scale(h, w, input_config)
+        new_w = min(width, max(1, round(w * scale)))
+        new_h = min(height, max(1, round(h * scale)))
+        resized = image if (new_w, new_h) == (w, h) else cv2.resize(
+            image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+        normalised = (resized.astype(np.float32) - mean) * inv_std  # (h', w', 3)
+        out[i, :, :new_h, :new_w] = normalised.transpose(2, 0, 1)
+        scaled_k[i, 0] *= new_w / w
+        scaled_k[i, 1] *= new_h / h
+    projections = projection_matrices(scaled_k, extrinsics).astype(np.float32)
+    return torch.from_numpy(out), torch.from_numpy(projections)
