@@ -1,0 +1,376 @@
+"""rosbag2 (MCAP) bag I/O: a writer that records QoS, and readers for the node, trainer, evaluator.
+
+Bags are rosbag2 directories (``metadata.yaml`` + ``<name>.mcap``) written with ``rosbags``
+(``Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)``, spec/ROS.md section 4) and
+messages from the shared Jazzy typestore (``msg_conversions.types.rosbags_types()``). Every topic
+records the QoS profile its publisher offers, so a player replays ``/tf_static`` reliable +
+transient local (:data:`QOS_PROFILES`).
+
+Readers: :func:`iter_messages` (deserialised, log-time order), :func:`iter_serialized` (raw CDR,
+for a player), :func:`bag_topics`, :func:`read_ground_truth`, :func:`read_rig` and
+:func:`read_frames`, which groups camera images into one set per sample for training and
+evaluation. A missing or malformed bag raises :class:`DataError` naming the path.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError, WriterError
+
+from insmapper_ros import topics as names
+from insmapper_ros.errors import CalibrationError, ConfigError, DataError
+from insmapper_ros.map_element import MapElement
+from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
+
+_DEFAULT_TIME = QosTime(sec=0, nsec=0)  # 0 = "unspecified": the rmw default (infinite)
+
+
+def _qos(depth: int, reliability: QosReliability, durability: QosDurability) -> Qos:
+    return Qos(history=QosHistory.KEEP_LAST, depth=depth, reliability=reliability,
+               durability=durability, deadline=_DEFAULT_TIME, lifespan=_DEFAULT_TIME,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=_DEFAULT_TIME,
+               avoid_ros_namespace_conventions=False)
+
+
+# The offered QoS profiles a topic can be recorded with (REP-2003 sensor data, rclpy defaults,
+# and the latched /tf_static profile of tf2_ros' StaticTransformBroadcaster).
+QOS_PROFILES: dict[str, Qos] = {
+    'sensor': _qos(5, QosReliability.BEST_EFFORT, QosDurability.VOLATILE),
+    'reliable': _qos(10, QosReliability.RELIABLE, QosDurability.VOLATILE),
+    'latched': _qos(1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL),
+}
+
+
+def _types(types: Any | None) -> Any:
+    if types is not None:
+        return types
+    from msg_conversions.types import rosbags_types
+
+    return rosbags_types()
+
+
+class BagWriter:
+    """Writes one rosbag2 MCAP bag; use as a context manager or call :meth:`close`.
+
+    Args:
+        path: bag directory to create.
+        types: a ``msg_conversions`` rosbags types object (default: the shared Jazzy store
+            with ``insmapper_msgs``).
+        overwrite: remove an existing directory at ``path`` first.
+
+    Raises:
+        DataError: when ``path`` exists and ``overwrite`` is False.
+    """
+
+    def __init__(self, path: str | Path, types: Any | None = None,
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.types = _types(types)
+        if self.path.exists():
+            if not overwrite:
+                raise DataError(f'bag {str(self.path)!r} already exists (pass overwrite)')
+            shutil.rmtree(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+
+    def add_topic(self, topic: str, msgtype: str, qos: str = 'reliable') -> None:
+        """Declare a topic with its message type and offered QoS profile name.
+
+        ``qos`` is a key of :data:`QOS_PROFILES`: ``sensor``, ``reliable`` or ``latched``.
+
+        Raises:
+            ConfigError: for an unknown QoS name.
+            DataError: when the topic was already added.
+        """
+        if qos not in QOS_PROFILES:
+            raise ConfigError(f'unknown QoS profile {qos!r}; known: {sorted(QOS_PROFILES)}')
+        if topic in self._connections:
+            raise DataError(f'topic {topic!r} added twice to bag {str(self.path)!r}')
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=self.types.typestore,
+            offered_qos_profiles=[QOS_PROFILES[qos]])
+        self.counts[topic] = 0
+
+    def write(self, topic: str, log_time_ns: int, msg: Any) -> None:
+        """Serialise ``msg`` (a typestore instance of the topic's type) and write it."""
+        conn = self._connection(topic)
+        self.write_serialized(topic, log_time_ns,
+                              self.types.typestore.serialize_cdr(msg, conn.msgtype))
+
+    def write_serialized(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Write already serialised CDR bytes at bag log time ``log_time_ns``."""
+        self._writer.write(self._connection(topic), int(log_time_ns), data)
+        self.counts[topic] += 1
+
+    def _connection(self, topic: str) -> Any:
+        try:
+            return self._connections[topic]
+        except KeyError:
+            raise DataError(f'topic {topic!r} was not added to bag {str(self.path)!r}') from None
+
+    def close(self) -> None:
+        """Finish the bag (writes the MCAP summary and ``metadata.yaml``)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag: type, message count and offered QoS profiles."""
+
+    msgtype: str
+    count: int
+    qos: tuple[Qos, ...]
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One deserialised message; ``log_time_ns`` is the bag's log time."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    msg: Any
+
+
+def _open(bag: str | Path) -> Reader:
+    path = Path(bag)
+    if not path.exists():
+        raise DataError(f'bag {str(path)!r} does not exist')
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, WriterError, OSError, KeyError, ValueError) as err:
+        raise DataError(f'bag {str(path)!r} is not a readable rosbag2 bag: {err}') from err
+    return reader
+
+
+def bag_topics(bag: str | Path) -> dict[str, TopicInfo]:
+    """Topics of a bag with their type, count and offered QoS."""
+    reader = _open(bag)
+    try:
+        return {c.topic: TopicInfo(c.msgtype, c.msgcount,
+                                   tuple(c.ext.offered_qos_profiles)) for c in reader.connections}
+    finally:
+        reader.close()
+
+
+def iter_serialized(bag: str | Path,
+                    topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+    """(topic, msgtype, log_time_ns, raw CDR bytes) in log-time order, optionally filtered."""
+    reader = _open(bag)
+    try:
+        wanted = None if topics is None else set(topics)
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        try:
+            for conn, log_time, raw in reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
+        except ReaderError as err:
+            raise DataError(f'bag {str(bag)!r} is malformed: {err}') from err
+    finally:
+        reader.close()
+
+
+def iter_messages(bag: str | Path, topics: Iterable[str] | None = None,
+                  types: Any | None = None) -> Iterator[BagMessage]:
+    """Deserialised messages in log-time order, optionally only ``topics``.
+
+    Raises:
+        DataError: when a message does not deserialise as its connection's type.
+    """
+    typestore = _types(types).typestore
+    for topic, msgtype, log_time, raw in iter_serialized(bag, topics):
+        try:
+            msg = typestore.deserialize_cdr(raw, msgtype)
+        except Exception as err:  # rosbags raises assorted errors for truncated CDR
+            raise DataError(f'bag {str(bag)!r}: {topic} message at {log_time} does not '
+                            f'deserialise as {msgtype}: {err!r}') from err
+        yield BagMessage(topic, msgtype, log_time, msg)
+
+
+def _stamp_ns(msg: Any) -> int:
+    from msg_conversions.time import stamp_to_ns
+
+    return stamp_to_ns(msg.header.stamp)
+
+
+def read_ground_truth(bag: str | Path,
+                      topic: str = names.GT_ELEMENTS_TOPIC) -> dict[int, list[MapElement]]:
+    """Ground truth per sample: header stamp (ns) -> elements in ``base_link``."""
+    from msg_conversions.map_elements import msg_to_elements
+
+    return {_stamp_ns(m.msg): msg_to_elements(m.msg) for m in iter_messages(bag, [topic])}
+
+
+def _camera_of(topic: str) -> str | None:
+    """``/cameras/<cam>/image_rect[/compressed]`` or ``.../camera_info`` -> ``<cam>``."""
+    parts = topic.split('/')
+    if len(parts) >= 4 and parts[1] == 'cameras':
+        return parts[2]
+    return None
+
+
+def _is_image_topic(topic: str) -> bool:
+    return _camera_of(topic) is not None and '/image_rect' in topic
+
+
+def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 'bag') -> Rig:
+    """The rig recorded in a bag.
+
+    Intrinsics come from the first camera_info of each camera, ``base_link <- <cam>_optical``
+    is composed from ``/tf_static``.
+
+    Args:
+        bag: bag directory.
+        cameras: camera order; default: every camera with camera_info, the nuScenes model
+            order first, others sorted by name.
+        name: rig name.
+
+    Raises:
+        CalibrationError: when a camera has no camera_info or no transform chain to base_link.
+    """
+    from msg_conversions.camera_info import camera_info_to_intrinsics
+    from msg_conversions.errors import ConversionError
+    from msg_conversions.transform import StaticTransformStore
+
+    store = StaticTransformStore()
+    infos: dict[str, Any] = {}
+    info_topics = [t for t in bag_topics(bag) if t.endswith('/camera_info')]
+    for m in iter_messages(bag, [names.TF_STATIC_TOPIC, *info_topics]):
+        if m.topic == names.TF_STATIC_TOPIC:
+            store.add_tf_message(m.msg)
+        else:
+            infos.setdefault(_camera_of(m.topic), m.msg)
+    rank = {c: i for i, c in enumerate(NUSCENES_CAMERAS)}
+    order = (list(cameras) if cameras is not None
+             else sorted(infos, key=lambda c: (rank.get(c, len(rank)), c)))
+    models = []
+    for cam in order:
+        if cam not in infos:
+            raise CalibrationError(f'bag {str(bag)!r} has no camera_info for camera {cam!r}; '
+                                   f'cameras: {sorted(infos)}')
+        try:
+            intr = camera_info_to_intrinsics(infos[cam])
+            base_from_optical = store.lookup(names.BASE_FRAME, names.optical_frame(cam))
+        except ConversionError as err:
+            raise CalibrationError(f'bag {str(bag)!r}, camera {cam!r}: {err}') from err
+        models.append(CameraModel(cam, intr.matrix, intr.width, intr.height, base_from_optical))
+    return Rig(name, tuple(models))
+
+
+@dataclass(frozen=True)
+class BagFrame:
+    """One synchronised camera set of a bag, with what training and evaluation need.
+
+    Attributes:
+        stamp_ns: the sample time: the matched ground truth's stamp, else the earliest image
+            stamp of the set.
+        images: camera -> image message (``CompressedImage`` or ``Image``), as recorded.
+        image_stamps_ns: camera -> the image's header stamp.
+        map_from_base: (4, 4) ``map <- base_link`` from ``/tf`` at ``stamp_ns`` (nearest
+            recorded one), or None when the bag has no ``/tf``.
+        ground_truth: elements in ``base_link`` for this sample, or None (e.g. a sweep).
+    """
+
+    stamp_ns: int
+    images: dict[str, Any]
+    image_stamps_ns: dict[str, int]
+    map_from_base: np.ndarray | None = None
+    ground_truth: list[MapElement] | None = field(default=None)
+
+    def rgb(self, camera: str) -> np.ndarray:
+        """Decode one camera's image to (H, W, 3) uint8 RGB."""
+        from msg_conversions.image import image_msg_to_rgb
+
+        return image_msg_to_rgb(self.images[camera])
+
+
+def _base_poses(bag: str | Path) -> tuple[np.ndarray, list[np.ndarray]]:
+    from msg_conversions.transform import transform_to_matrix
+
+    stamps, poses = [], []
+    for m in iter_messages(bag, [names.TF_TOPIC]):
+        for t in m.msg.transforms:
+            if t.header.frame_id == names.MAP_FRAME and t.child_frame_id == names.BASE_FRAME:
+                stamps.append(_stamp_ns(t))
+                poses.append(transform_to_matrix(t))
+    return np.asarray(stamps, dtype=np.int64), poses
+
+
+def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: float = 0.06,
+                gt_window_s: float = 0.1) -> Iterator[BagFrame]:
+    """Group a bag's images into one set per sample, in time order.
+
+    Images are taken in stamp order, the newest per camera kept; a set is emitted as soon as
+    every camera has one and they span at most ``slop_s`` (the node's rule, spec/ROS.md
+    section 3); its images are then consumed. Each set is matched to the ground truth whose
+    stamp lies in ``[earliest - gt_window_s, latest]`` (nuScenes: the LIDAR_TOP sample time
+    7-49 ms before the images), closest first.
+
+    Args:
+        bag: bag directory.
+        cameras: the cameras a set needs; default: every camera with an image topic.
+        slop_s: largest stamp spread of a set, seconds.
+        gt_window_s: how long before the set's first image its ground truth may be stamped.
+
+    Raises:
+        DataError: when the bag has no image topics (or none of ``cameras``).
+    """
+    image_topics = [t for t in bag_topics(bag) if _is_image_topic(t)]
+    wanted = set(cameras) if cameras is not None else {_camera_of(t) for t in image_topics}
+    image_topics = [t for t in image_topics if _camera_of(t) in wanted]
+    if not image_topics or {_camera_of(t) for t in image_topics} != wanted:
+        raise DataError(f'bag {str(bag)!r} lacks image topics for cameras {sorted(wanted)}; '
+                        f'has {image_topics}')
+    gt = read_ground_truth(bag)
+    gt_stamps = np.array(sorted(gt), dtype=np.int64)
+    pose_stamps, poses = _base_poses(bag)
+    slop_ns, window_ns = int(slop_s * 1e9), int(gt_window_s * 1e9)
+
+    latest: dict[str, tuple[int, Any]] = {}
+    for m in iter_messages(bag, image_topics):
+        latest[_camera_of(m.topic)] = (_stamp_ns(m.msg), m.msg)
+        if len(latest) < len(wanted):
+            continue
+        stamps = [s for s, _ in latest.values()]
+        if max(stamps) - min(stamps) > slop_ns:
+            continue
+        stamp = min(stamps)
+        matched = None
+        if len(gt_stamps):
+            near = gt_stamps[(gt_stamps >= stamp - window_ns) & (gt_stamps <= max(stamps))]
+            if len(near):
+                matched = int(near[np.argmin(np.abs(near - stamp))])
+        stamp = matched if matched is not None else stamp
+        pose = None
+        if len(pose_stamps):
+            pose = poses[int(np.argmin(np.abs(pose_stamps - stamp)))]
+        yield BagFrame(stamp, {c: msg for c, (_, msg) in latest.items()},
+                       {c: s for c, (s, _) in latest.items()}, pose,
+                       gt.get(matched) if matched is not None else None)
+        latest = {}
