@@ -5,7 +5,8 @@ flat caps and mitre joins and lets a (prediction, GT) pair match only when the t
 intersect. Building a 100-vertex buffer costs far more than the rest of the evaluation, so the
 decision here has two stages:
 
-1. A certificate: each polyline lies inside its own buffer, and the flat-cap buffer of a
+1. A certificate: each polyline of positive length lies inside its own buffer (a zero-length
+   one has an empty buffer and is left to stage 2), and the flat-cap buffer of a
    polyline contains, for every segment of non-zero length, the rectangle swept by moving that
    segment up to 2 m along its normal. So when a vertex of one polyline lies in such a
    rectangle of the other (checked with a small safety margin), the buffers intersect. It is
@@ -23,7 +24,13 @@ import shapely
 
 BUFFER_M = 2.0  # MapTR: custom_polyline_score(..., linewidth=2.)
 _MARGIN_M = 1e-6  # keeps the certificate strictly inside the rectangle despite rounding
+_MIN_LENGTH_M = 1e-6  # shorter polylines are decided by shapely alone
 _CHUNK = 256
+
+
+def _length(points: np.ndarray) -> np.ndarray:
+    """(n, P, 2) -> (n,) polyline lengths."""
+    return np.linalg.norm(np.diff(points, axis=1), axis=-1).sum(axis=1)
 
 
 def _inside(rx: np.ndarray, ry: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -101,12 +108,16 @@ def buffers_intersect(pred_points: np.ndarray, gt_points: np.ndarray,
         (n,) bool, identical to ``buffer(pred).intersects(buffer(gt))`` with shapely.
     """
     hit = np.zeros(pred_points.shape[0], dtype=bool)
+    # Only a polyline of positive length lies inside its own (then non-empty) buffer.
+    pred_ok = _length(pred_points) > _MIN_LENGTH_M
+    gt_ok = _length(gt_points) > _MIN_LENGTH_M
     if nearest is not None:
-        hit = _vertex_near_rectangles(pred_points, gt_points, nearest)
-    rest = np.nonzero(~hit)[0]
+        rest = np.nonzero(pred_ok)[0]
+        hit[rest] = _vertex_near_rectangles(pred_points[rest], gt_points[rest], nearest[rest])
+    rest = np.nonzero(~hit & pred_ok)[0]
     if len(rest):
         hit[rest] = _vertex_in_rectangles(pred_points[rest], gt_points[rest])
-    rest = np.nonzero(~hit)[0]
+    rest = np.nonzero(~hit & gt_ok)[0]
     if len(rest):
         hit[rest] = _vertex_in_rectangles(gt_points[rest], pred_points[rest])
     rest = np.nonzero(~hit)[0]
