@@ -5,6 +5,7 @@ Layout (nuScenes v1.0, devkit 1.2)::
     <dataroot>/v1.0-<name>/{scene,sample,sample_data,calibrated_sensor,ego_pose,sensor,log,map,
                             category,attribute,visibility,instance,sample_annotation}.json
     <dataroot>/samples/CAM_*/<log>__<CHANNEL>__<timestamp_us>.jpg
+    <dataroot>/sweeps/CAM_*/<log>__<CHANNEL>__<timestamp_us>.jpg       (optional sweeps)
     <dataroot>/samples/LIDAR_TOP/<log>__LIDAR_TOP__<timestamp_us>.pcd.bin   (zero points)
     <dataroot>/maps/<token>.png            (drivable-area raster, 1 px/m, for map.filename)
     <dataroot>/maps/expansion/<location>.json   (see nuscenes_map_writer)
@@ -157,9 +158,86 @@ def _write_drivable_png(world: World, path: Path) -> None:
     cv2.imwrite(str(path), np.flipud(mask))
 
 
+class _SceneWriter:
+    """Writes the sample / sample_data / ego_pose records and files of the scenes."""
+
+    def __init__(self, world: World, root: Path, render: RenderFn, tables: dict[str, list],
+                 channels: list[str], jpeg_quality: int, seed: int) -> None:
+        self.world, self.root, self.render, self.tables = world, root, render, tables
+        self.channels, self.jpeg_quality, self.seed = channels, jpeg_quality, seed
+        self.num_images = 0
+
+    def sample_data(self, scene: str, logfile: str, sample_token: str, pose_index: int,
+                    channel: str, stamp_us: int, key_frame: bool) -> dict:
+        """Write one image (or empty LIDAR_TOP file) and its ego pose; returns its record."""
+        j = self.channels.index(channel)
+        is_lidar = channel == LIDAR_CHANNEL
+        pose = (self.world.poses[pose_index].map_from_base if is_lidar
+                else interpolate_pose(self.world.poses, stamp_us * 1000))
+        filename = (f'{"samples" if key_frame else "sweeps"}/{channel}/'
+                    f'{logfile}__{channel}__{stamp_us}.{"pcd.bin" if is_lidar else "jpg"}')
+        (self.root / filename).parent.mkdir(parents=True, exist_ok=True)
+        width = height = 0
+        if is_lidar:
+            (self.root / filename).write_bytes(b'')
+        else:
+            cam = self.world.rig.cameras[j]
+            rgb = self.render(pose, cam, self.seed * 1_000_003 + stamp_us)
+            (self.root / filename).write_bytes(
+                _encode_jpeg(rgb, self.jpeg_quality, f'{scene} {channel} {stamp_us}'))
+            height, width = rgb.shape[:2]
+            self.num_images += 1
+        token = make_token('sample_data', scene, channel, stamp_us)
+        self.tables['ego_pose'].append(_pose_record(token, stamp_us, pose))
+        return {'token': token, 'sample_token': sample_token, 'ego_pose_token': token,
+                'calibrated_sensor_token': self.tables['calibrated_sensor'][j]['token'],
+                'timestamp': stamp_us, 'fileformat': 'pcd' if is_lidar else 'jpg',
+                'is_key_frame': key_frame, 'height': height, 'width': width,
+                'filename': filename, 'prev': '', 'next': ''}
+
+    def scene(self, index: int, name: str, lo: int, hi: int, sweeps_per_sample: int,
+              progress: Callable[[int], None] | None) -> None:
+        """Write the samples of poses ``lo .. hi - 1`` as scene ``name``."""
+        log = self.tables['log'][index]
+        stamps_us = [p.stamp_ns // 1000 for p in self.world.poses]
+        tokens = [make_token('sample', name, i) for i in range(lo, hi)]
+        chain: dict[str, list[dict]] = {ch: [] for ch in self.channels}
+        for k, i in enumerate(range(lo, hi)):
+            self.tables['sample'].append({
+                'token': tokens[k], 'timestamp': stamps_us[i],
+                'scene_token': make_token('scene', name),
+                'prev': tokens[k - 1] if k > 0 else '',
+                'next': tokens[k + 1] if k + 1 < len(tokens) else ''})
+            for ch in self.channels:
+                offset = CAMERA_OFFSETS_US.get(ch, 0) if ch != LIDAR_CHANNEL else 0
+                chain[ch].append(self.sample_data(name, log['logfile'], tokens[k], i, ch,
+                                                  stamps_us[i] + offset, True))
+                if ch == LIDAR_CHANNEL or k + 1 == len(tokens):
+                    continue
+                # Sweeps: evenly spaced camera images until the next keyframe (nuScenes: 12 Hz
+                # cameras, 2 Hz keyframes, so about 5 per interval).
+                step = (stamps_us[i + 1] - stamps_us[i]) / (sweeps_per_sample + 1)
+                for n in range(1, sweeps_per_sample + 1):
+                    chain[ch].append(self.sample_data(
+                        name, log['logfile'], tokens[k], i, ch,
+                        stamps_us[i] + int(round(n * step)) + offset, False))
+            if progress is not None:
+                progress(1)
+        for records in chain.values():
+            for a, b in zip(records[:-1], records[1:], strict=True):
+                a['next'], b['prev'] = b['token'], a['token']
+            self.tables['sample_data'].extend(records)
+        self.tables['scene'].append({
+            'token': make_token('scene', name), 'log_token': log['token'],
+            'nbr_samples': hi - lo, 'first_sample_token': tokens[0],
+            'last_sample_token': tokens[-1], 'name': name,
+            'description': f'{self.world.name} poses {lo}..{hi - 1}'})
+
+
 def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
                    version: str = 'v1.0-mini', location: str = 'boston-seaport',
-                   num_scenes: int = 1, jpeg_quality: int = 90, seed: int = 0,
+                   num_scenes: int = 1, sweeps_per_sample: int = 0, jpeg_quality: int = 90,
+                   seed: int = 0,
                    progress: Callable[[int], None] | None = None) -> NuScenesWriteSummary:
     """Write ``world`` as a nuScenes-format dataset (layout in the module docstring).
 
@@ -171,15 +249,18 @@ def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
         version: table folder name, ``v1.0-<something>``.
         location: the map name (one of NuScenesMap's four locations).
         num_scenes: split the poses into this many consecutive scenes (one log each).
+        sweeps_per_sample: non-keyframe camera images (``sweeps/CAM_*``) between consecutive
+            keyframes, evenly spaced (real nuScenes: about 5).
         jpeg_quality: fixed JPEG quality, so output is reproducible.
-        seed: base seed; image ``(sample i, camera j)`` is rendered with a seed derived from it.
+        seed: base seed; every camera image at ``t`` microseconds is rendered with
+            ``seed * 1000003 + t`` (one lighting per instant).
         progress: optional callback called with 1 after each sample.
 
     Returns:
         A :class:`NuScenesWriteSummary`.
 
     Raises:
-        ConfigError: on a bad version, location, scene count or unordered poses.
+        ConfigError: on a bad version, location, scene or sweep count or unordered poses.
     """
     if not version.startswith('v1.0-'):
         raise ConfigError(f'nuScenes version {version!r} must look like v1.0-<name>')
@@ -189,6 +270,8 @@ def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
                           f'microsecond stamps, got {stamps_us[:5]}...')
     if not 1 <= num_scenes <= len(world.poses):
         raise ConfigError(f'num_scenes={num_scenes} must be in [1, {len(world.poses)}]')
+    if sweeps_per_sample < 0:
+        raise ConfigError(f'sweeps_per_sample={sweeps_per_sample} must be >= 0')
     root = Path(dataroot)
     (root / version).mkdir(parents=True, exist_ok=True)
     write_map_expansion(world.vector_map, root, location)
@@ -202,69 +285,20 @@ def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
     # LIDAR_TOP only carries the sample time; it sits at the base_link origin.
     calib.append(_calibration_record(make_token('calibrated_sensor', LIDAR_CHANNEL),
                                      sensors[-1]['token'], np.eye(4), None))
-
-    bounds = np.linspace(0, len(world.poses), num_scenes + 1).round().astype(int)
-    scene_names = [f'scene-{i + 1:04d}' for i in range(num_scenes)]
     map_token = make_token('map', location)
     tables = _static_tables(location, [f'{world.name}-log-{i}' for i in range(num_scenes)],
                             map_token)
     tables.update(sensor=sensors, calibrated_sensor=calib, scene=[], sample=[],
                   sample_data=[], ego_pose=[])
-    for ch in channels:
-        (root / 'samples' / ch).mkdir(parents=True, exist_ok=True)
 
-    num_images = 0
+    writer = _SceneWriter(world, root, render, tables, channels, jpeg_quality, seed)
+    bounds = np.linspace(0, len(world.poses), num_scenes + 1).round().astype(int)
+    scene_names = [f'scene-{i + 1:04d}' for i in range(num_scenes)]
     for s, name in enumerate(scene_names):
-        lo, hi = int(bounds[s]), int(bounds[s + 1])
-        logfile = tables['log'][s]['logfile']
-        sample_tokens = [make_token('sample', name, i) for i in range(lo, hi)]
-        chain: dict[str, list[dict]] = {ch: [] for ch in channels}
-        for k, i in enumerate(range(lo, hi)):
-            sample_us = stamps_us[i]
-            tables['sample'].append({
-                'token': sample_tokens[k], 'timestamp': sample_us, 'scene_token':
-                make_token('scene', name), 'prev': sample_tokens[k - 1] if k > 0 else '',
-                'next': sample_tokens[k + 1] if k + 1 < len(sample_tokens) else ''})
-            for j, ch in enumerate(channels):
-                is_lidar = ch == LIDAR_CHANNEL
-                stamp_us = sample_us + (0 if is_lidar else CAMERA_OFFSETS_US.get(ch, 0))
-                if is_lidar:
-                    pose = world.poses[i].map_from_base
-                else:
-                    pose = interpolate_pose(world.poses, stamp_us * 1000)
-                ext = 'pcd.bin' if is_lidar else 'jpg'
-                filename = f'samples/{ch}/{logfile}__{ch}__{stamp_us}.{ext}'
-                if is_lidar:
-                    (root / filename).write_bytes(b'')
-                    width = height = 0
-                else:
-                    cam = world.rig.cameras[j]
-                    rgb = render(pose, cam, seed * 1_000_003 + i * 101 + j)
-                    (root / filename).write_bytes(
-                        _encode_jpeg(rgb, jpeg_quality, f'{name} sample {i} {ch}'))
-                    height, width = rgb.shape[:2]
-                    num_images += 1
-                sd_token = make_token('sample_data', name, i, ch)
-                tables['ego_pose'].append(_pose_record(sd_token, stamp_us, pose))
-                chain[ch].append({
-                    'token': sd_token, 'sample_token': sample_tokens[k],
-                    'ego_pose_token': sd_token, 'calibrated_sensor_token': calib[j]['token'],
-                    'timestamp': stamp_us, 'fileformat': 'pcd' if is_lidar else 'jpg',
-                    'is_key_frame': True, 'height': height, 'width': width,
-                    'filename': filename, 'prev': '', 'next': ''})
-            if progress is not None:
-                progress(1)
-        for records in chain.values():
-            for a, b in zip(records[:-1], records[1:], strict=True):
-                a['next'], b['prev'] = b['token'], a['token']
-            tables['sample_data'].extend(records)
-        tables['scene'].append({
-            'token': make_token('scene', name), 'log_token': tables['log'][s]['token'],
-            'nbr_samples': hi - lo, 'first_sample_token': sample_tokens[0],
-            'last_sample_token': sample_tokens[-1], 'name': name,
-            'description': f'{world.name} poses {lo}..{hi - 1}'})
+        writer.scene(s, name, int(bounds[s]), int(bounds[s + 1]), sweeps_per_sample, progress)
 
     _write_drivable_png(world, root / 'maps' / f'{map_token}.png')
     for table, records in tables.items():
         (root / version / f'{table}.json').write_text(json.dumps(records, indent=0))
-    return NuScenesWriteSummary(root, version, tuple(scene_names), len(world.poses), num_images)
+    return NuScenesWriteSummary(root, version, tuple(scene_names), len(world.poses),
+                                writer.num_images)
