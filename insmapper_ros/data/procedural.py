@@ -58,12 +58,15 @@ class _Layout:
             self.lanes[lane.id] = lane
 
 
-def _straight_layout(rng: np.random.Generator, length_m: float, curved: bool) -> _Layout:
+def _straight_layout(rng: np.random.Generator, drive_m: float, curved: bool) -> _Layout:
+    """One road; the drive starts 35-50 m after its start and ends 40+ m before its end."""
+    start_m = float(rng.uniform(35.0, 50.0))
+    length_m = start_m + drive_m + 45.0
     spec = sample_spec(rng, one_way_p=0.15)
     ref = reference_curve(rng, np.zeros(2), 0.0, length_m,
                           min_radius_m=float(rng.uniform(40.0, 80.0)) if curved else None)
     road = Road('r0', ref, spec)
-    layout = _Layout(start_distance_m=float(rng.uniform(5.0, 30.0)))
+    layout = _Layout(start_distance_m=start_m)
     for _ in range(int(rng.choice([0, 1, 2], p=[0.3, 0.45, 0.25]))):
         s0 = float(rng.uniform(0.2, 0.8) * length_m)
         layout.crossings.append(road.add_crossing(s0, float(rng.uniform(3.0, 5.0))))
@@ -85,8 +88,12 @@ def _bezier(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray,
             + t ** 3 * p3)
 
 
-def _junction_layout(rng: np.random.Generator, n_arms: int, arm_length_m: float) -> _Layout:
-    """Arms leave the centre outwards; an arm's forward lanes leave, its backward lanes enter."""
+def _junction_layout(rng: np.random.Generator, n_arms: int, drive_m: float) -> _Layout:
+    """Arms leave the centre outwards; an arm's forward lanes leave, its backward lanes enter.
+
+    The drive reaches the junction after 20-70 % of ``drive_m``.
+    """
+    arm_length_m = drive_m + 60.0
     through = sample_spec(rng)
     if n_arms == 4:
         angles = np.radians([0.0, 90.0 + rng.uniform(-15, 15), 180.0 + rng.uniform(-8, 8),
@@ -152,7 +159,7 @@ def _junction_layout(rng: np.random.Generator, n_arms: int, arm_length_m: float)
             lane, successors=lane.successors + tuple(succ[lane_id]),
             predecessors=lane.predecessors + tuple(pred[lane_id]))
     layout.starts = [ids[0] for arm in bwd_ids for ids in arm]
-    layout.start_distance_m = float(arm_length_m - rng.uniform(0.15, 0.6) * arm_length_m)
+    layout.start_distance_m = float(arm_length_m - rng.uniform(0.2, 0.7) * drive_m)
     return layout
 
 
@@ -184,15 +191,19 @@ def _route(layout: _Layout, rng: np.random.Generator, start: str, min_length_m: 
     return np.concatenate(parts, axis=0)
 
 
-def _ego_poses(rng: np.random.Generator, path: np.ndarray, start_m: float, num_poses: int,
+def _speed_profile(rng: np.random.Generator, num_poses: int, interval_s: float) -> np.ndarray:
+    """(num_poses,) ego speed in m/s, a slow wave around a cruise speed within 5-15 m/s."""
+    t = np.arange(num_poses) * interval_s
+    v0 = rng.uniform(*SPEED_RANGE_MPS)
+    wave = rng.uniform(0.5, 2.0) * np.sin(t / rng.uniform(3.0, 8.0) + rng.uniform(0, 2 * np.pi))
+    return np.clip(v0 + wave, *SPEED_RANGE_MPS)
+
+
+def _ego_poses(rng: np.random.Generator, path: np.ndarray, start_m: float, speed: np.ndarray,
                interval_s: float, base_stamp_ns: int) -> tuple[EgoPose, ...]:
     path = resample_by_spacing(path, 0.25)
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-    v0 = rng.uniform(*SPEED_RANGE_MPS)
-    t = np.arange(num_poses) * interval_s
-    speed = np.clip(v0 + rng.uniform(0.5, 2.0) * np.sin(t / rng.uniform(3.0, 8.0)
-                                                       + rng.uniform(0, 2 * np.pi)),
-                    *SPEED_RANGE_MPS)
+    t = np.arange(len(speed)) * interval_s
     s = start_m + np.concatenate([[0.0], np.cumsum(speed[:-1] * interval_s)])
     s = np.clip(s, 0.0, cum[-1] - 1.0)
     amp, wavelength, phase = rng.uniform(0.0, 0.3), rng.uniform(40.0, 120.0), rng.uniform(0, 6.3)
@@ -254,15 +265,16 @@ def generate_world(seed: int, rig: Rig, num_poses: int = 40, interval_s: float =
                           f'interval_s={interval_s}')
     rng = np.random.default_rng(seed)
     kind = kind if kind is not None else str(rng.choice(KINDS, p=KIND_WEIGHTS))
-    drive_m = (num_poses - 1) * interval_s * SPEED_RANGE_MPS[1]
+    speed = _speed_profile(rng, num_poses, interval_s)
+    drive_m = float(np.sum(speed[:-1]) * interval_s)
     if kind in ('straight', 'curved'):
-        layout = _straight_layout(rng, drive_m + 80.0, curved=kind == 'curved')
+        layout = _straight_layout(rng, drive_m, curved=kind == 'curved')
     else:
-        layout = _junction_layout(rng, 4 if kind == 'junction4' else 3, drive_m + 50.0)
+        layout = _junction_layout(rng, 4 if kind == 'junction4' else 3, drive_m)
     start = str(rng.choice(layout.starts))
     path = _route(layout, rng, start, layout.start_distance_m + drive_m + 40.0)
     stamp = BASE_STAMP_NS + (seed % 1_000_000) * SEED_STAMP_STEP_NS
-    poses = _ego_poses(rng, path, layout.start_distance_m, num_poses, interval_s, stamp)
+    poses = _ego_poses(rng, path, layout.start_distance_m, speed, interval_s, stamp)
     angle = rng.uniform(-np.pi, np.pi)
     rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     offset = rng.uniform(-300.0, 300.0, size=2)
