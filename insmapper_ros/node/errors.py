@@ -1,0 +1,7 @@
+"""Errors of the node shell."""
+
+from insmapper_ros.errors import InsMapperError
+
+
+class NodeStartError(InsMapperError):
+    """The node cannot start (bad parameters, calibration file or model); the message says why."""

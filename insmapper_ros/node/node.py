@@ -1,0 +1,305 @@
+"""``insmapper_node``: surround images in, vectorized map out (spec/ROS.md sections 2-3).
+
+The node is wiring plus short callbacks over ROS-free parts: :class:`~insmapper_ros.sync.
+Synchronizer` forms camera sets in the image callbacks, a
+:class:`~insmapper_ros.node.worker.LatestWinsWorker` runs decoding and inference on its own
+thread (a newer set replaces a waiting one; drops counted), and
+:class:`~insmapper_ros.node.frame.FrameAssembler` names every camera whose input is unusable,
+so bad input skips a set and never stops the node.
+
+Outputs carry ``header.stamp`` = the set stamp (the reference camera's stamp) and ``frame_id``
+= the ``frame_id`` parameter; ``processing_time_ms`` = receipt of the set's last image ->
+publish, on the monotonic wall clock (never sim time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from insmapper_ros.errors import CalibrationError, ConfigError
+from insmapper_ros.node.calibration import load_extrinsics_file
+from insmapper_ros.node.diagnostics import HealthSnapshot, build_entries, entries_to_msg
+from insmapper_ros.node.errors import NodeStartError
+from insmapper_ros.node.frame import FrameAssembler, FrameFaults, FrameInputs
+from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
+from insmapper_ros.node.params import PARAMETERS, NodeParams, validate
+from insmapper_ros.node.worker import LatestWinsWorker
+from insmapper_ros.stats import Counters, LatencyStats, RateMeter
+from insmapper_ros.sync import SyncConfig, SyncedSet, Synchronizer
+from insmapper_ros.topics import TF_STATIC_TOPIC, optical_frame
+from msg_conversions.errors import ConversionError
+from msg_conversions.map_elements import elements_to_markers, elements_to_msg
+from msg_conversions.time import stamp_to_ns
+from msg_conversions.transform import StaticTransformStore, transform_to_matrix
+from msg_conversions.types import rclpy_types
+
+NODE_NAME = 'insmapper_node'
+OUTPUT_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                           history=HistoryPolicy.KEEP_LAST)
+# A stamp this far before the last set means the source restarted (a bag replayed again).
+TIME_JUMP_NS = 1_000_000_000
+LOG_THROTTLE_S = 5.0
+
+MapperFactory = Callable[[NodeParams], LoadedMapper]
+
+
+def _default_factory(params: NodeParams) -> LoadedMapper:
+    return load_mapper(params.model_checkpoint, params.model_preset, params.model_device,
+                       params.model_precision)
+
+
+class InsMapperNode(Node):
+    """The mapper node; see the module docstring.
+
+    Args:
+        mapper_factory: builds the mapper from the parameters (tests inject a fake one);
+            defaults to :func:`~insmapper_ros.node.model_loader.load_mapper`.
+        **kwargs: passed to :class:`rclpy.node.Node` (e.g. ``parameter_overrides``).
+
+    Raises:
+        NodeStartError: for invalid parameters, an unreadable calibration file or a model that
+            does not load, with one line naming what failed.
+    """
+
+    def __init__(self, mapper_factory: MapperFactory | None = None, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default,
+                                   ParameterDescriptor(description=spec.description,
+                                                       read_only=False))
+        values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        try:
+            self._params = NodeParams.from_values(values)
+        except ConfigError as err:
+            raise NodeStartError(f'invalid parameter: {err}') from err
+        self._running = True
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        p = self._params
+        self._types = rclpy_types()
+        self._tf = StaticTransformStore()
+        self._file_extrinsics: dict[str, np.ndarray] = {}
+        if p.calibration_source == 'file':
+            try:
+                self._file_extrinsics = load_extrinsics_file(p.calibration_file, p.frame_id)
+            except CalibrationError as err:
+                raise NodeStartError(str(err)) from err
+        self._loaded = (mapper_factory or _default_factory)(p)
+        log = self.get_logger()
+        log.info(f'model: {self._loaded.description} on {self._loaded.device} '
+                 f'({self._loaded.load_s:.1f} s to load)')
+        if 'FRESH WEIGHTS' in self._loaded.description:
+            log.warning(f'running {self._loaded.description}')
+
+        self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s))
+        self._sync_lock = threading.Lock()
+        self._assembler = FrameAssembler(p.cameras, self._extrinsics)
+        self._counters = Counters()
+        self._recent_faults = Counters()
+        self._last_failure = ''
+        self._input_rates = {c: RateMeter() for c in p.cameras}
+        self._output_rate = RateMeter()
+        self._latency = LatencyStats()
+        self._model_time = LatencyStats()
+        self._outputs = 0
+        self._skipped = 0
+
+        self._pub_elements = self.create_publisher(
+            self._types.msg('insmapper_msgs/msg/MapElementArray'), '~/map_elements', OUTPUT_QOS)
+        self._pub_markers = self.create_publisher(
+            self._types.msg('visualization_msgs/msg/MarkerArray'), '~/markers', OUTPUT_QOS)
+        self._pub_diag = self.create_publisher(
+            self._types.msg('diagnostic_msgs/msg/DiagnosticArray'), '/diagnostics', 10)
+        image_type = self._types.msg('sensor_msgs/msg/CompressedImage'
+                                     if p.image_transport == 'compressed'
+                                     else 'sensor_msgs/msg/Image')
+        info_type = self._types.msg('sensor_msgs/msg/CameraInfo')
+        for cam in p.cameras:
+            self.create_subscription(image_type, p.image_topic(cam), self._image_cb(cam),
+                                     qos_profile_sensor_data)
+            self.create_subscription(info_type, p.camera_info_topic(cam),
+                                     self._camera_info_cb(cam), qos_profile_sensor_data)
+        if p.calibration_source == 'tf':
+            self.create_subscription(self._types.msg('tf2_msgs/msg/TFMessage'), TF_STATIC_TOPIC,
+                                     self._tf_static_cb, TF_STATIC_QOS)
+        self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
+            self._process, on_error=self._on_worker_error)
+        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        log.info(f'waiting for {len(p.cameras)} cameras ({p.image_transport}) on '
+                 f'{p.image_topic(p.cameras[0])} ...; calibration from {p.calibration_source}')
+
+    # -- parameters ---------------------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        changes = {param.name: param.value for param in parameters}
+        reason = validate(changes, running=self._running)
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+        updates = {name.replace('.', '_'): value for name, value in changes.items()
+                   if name.startswith('output.')}
+        if updates:
+            if 'output_score_threshold' in updates:
+                updates['output_score_threshold'] = float(updates['output_score_threshold'])
+            self._params = dataclasses.replace(self._params, **updates)
+        return SetParametersResult(successful=True)
+
+    # -- callbacks ----------------------------------------------------------------------------
+
+    def _image_cb(self, camera: str) -> Callable[[Any], None]:
+        def callback(msg: Any) -> None:
+            receipt_ns = time.monotonic_ns()
+            self._input_rates[camera].tick(receipt_ns)
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            with self._sync_lock:
+                last = self._sync.last_set_stamp_ns
+                if last is not None and stamp_ns < last - TIME_JUMP_NS:
+                    self.get_logger().warning(
+                        f'{camera}: stamp {stamp_ns} ns is {(last - stamp_ns) / 1e9:.1f} s '
+                        'before the last set; time jumped back, resetting synchronisation')
+                    self._counters.inc('sync/time_jump')
+                    self._sync.reset()
+                synced = self._sync.add(camera, stamp_ns, msg, receipt_ns)
+                failures = self._sync.pop_failures()
+            for failure in failures:
+                self._last_failure = failure.reason()
+                self.get_logger().warning(self._last_failure,
+                                          throttle_duration_sec=LOG_THROTTLE_S)
+            if synced is not None:
+                self._worker.submit(synced)
+        return callback
+
+    def _camera_info_cb(self, camera: str) -> Callable[[Any], None]:
+        def callback(msg: Any) -> None:
+            reason = self._assembler.set_camera_info(camera, msg)
+            if reason is not None:
+                self._fault(camera, 'camera_info', reason)
+        return callback
+
+    def _tf_static_cb(self, msg: Any) -> None:
+        for stamped in msg.transforms:
+            try:
+                self._tf.add(stamped.header.frame_id, stamped.child_frame_id,
+                             transform_to_matrix(stamped))
+            except ConversionError as err:
+                self._counters.inc('fault/tf_static')
+                self.get_logger().warning(f'/tf_static: {err}',
+                                          throttle_duration_sec=LOG_THROTTLE_S)
+
+    def _extrinsics(self, camera: str) -> np.ndarray:
+        if self._params.calibration_source == 'file':
+            if camera not in self._file_extrinsics:
+                raise CalibrationError(f'camera {camera!r} is not in calibration file '
+                                       f'{self._params.calibration_file!r}')
+            return self._file_extrinsics[camera]
+        return self._tf.lookup(self._params.frame_id, optical_frame(camera))
+
+    def _fault(self, camera: str, kind: str, message: str) -> None:
+        key = f'fault/{kind}/{camera}'
+        self._counters.inc(key)
+        self._recent_faults.inc(key)
+        self.get_logger().warning(f'{camera}: {kind}: {message}',
+                                  throttle_duration_sec=LOG_THROTTLE_S)
+
+    # -- worker -------------------------------------------------------------------------------
+
+    def _process(self, synced: SyncedSet) -> None:
+        """Decode, check, infer and publish one set (worker thread)."""
+        try:
+            frame = self._assembler.assemble(synced)
+        except FrameFaults as faults:
+            self._skipped += 1
+            for fault in faults.faults:
+                self._fault(fault.camera, fault.kind, fault.message)
+            return
+        self._publish(synced, frame)
+
+    def _publish(self, synced: SyncedSet, frame: FrameInputs) -> None:
+        p = self._params
+        start_ns = time.monotonic_ns()
+        elements = self._loaded.mapper.predict(frame.images, frame.intrinsics,
+                                               frame.base_from_optical, p.output_score_threshold,
+                                               p.output_max_elements)
+        model_ms = (time.monotonic_ns() - start_ns) / 1e6
+        elements = [e if e.frame_id == p.frame_id else dataclasses.replace(e, frame_id=p.frame_id)
+                    for e in elements]
+        markers = (elements_to_markers(elements, self._types, synced.stamp_ns, p.frame_id)
+                   if p.output_markers else None)
+        publish_ns = time.monotonic_ns()
+        processing_ms = (publish_ns - synced.last_receipt_ns) / 1e6
+        msg = elements_to_msg(elements, self._types, synced.stamp_ns, p.frame_id, processing_ms)
+        self._pub_elements.publish(msg)
+        if markers is not None:
+            self._pub_markers.publish(markers)
+        self._outputs += 1
+        self._output_rate.tick(publish_ns)
+        self._latency.add_ms(processing_ms)
+        self._model_time.add_ms(model_ms)
+
+    def _on_worker_error(self, synced: SyncedSet, err: BaseException) -> None:
+        self._skipped += 1
+        self._counters.inc('fault/inference')
+        self.get_logger().error(f'set {synced.stamp_ns}: inference failed: '
+                                f'{type(err).__name__}: {err}',
+                                throttle_duration_sec=LOG_THROTTLE_S)
+
+    # -- diagnostics --------------------------------------------------------------------------
+
+    def health(self) -> HealthSnapshot:
+        """A snapshot of the node's statistics (also used by tests)."""
+        now = time.monotonic_ns()
+        cams = self._params.cameras
+        with self._sync_lock:
+            waiting = self._sync.waiting_for()
+            formed, failed = self._sync.sets_emitted, self._sync.failed_sets
+            late = dict(self._sync.late)
+        ages: dict[str, float | None] = {}
+        for cam in cams:
+            last = self._input_rates[cam].last_ns()
+            ages[cam] = None if last is None else (now - last) / 1e9
+        recent = self._recent_faults.snapshot()
+        for key, value in recent.items():
+            self._recent_faults.inc(key, -value)
+        return HealthSnapshot(
+            cameras=cams,
+            input_rate_hz={c: self._input_rates[c].rate_hz(now) for c in cams},
+            last_image_age_s=ages,
+            silent_after_s=max(1.0, 2.0 * self._params.diagnostics_period_s),
+            sets_formed=formed, sets_failed=failed, waiting_for=waiting, late=late,
+            last_failure=self._last_failure,
+            faults=self._counters.snapshot(),
+            sets_dropped=self._worker.dropped, sets_skipped=self._skipped,
+            outputs=self._outputs, output_rate_hz=self._output_rate.rate_hz(now),
+            latency=self._latency.summary(), model_time=self._model_time.summary(),
+            model_device=self._loaded.device, model_description=self._loaded.description,
+            recent_faults={k: v for k, v in recent.items() if v > 0},
+        )
+
+    def _publish_diagnostics(self) -> None:
+        entries = build_entries(self.health(), NODE_NAME)
+        stamp_ns = self.get_clock().now().nanoseconds
+        self._pub_diag.publish(entries_to_msg(entries, self._types, stamp_ns, NODE_NAME))
+
+    def destroy_node(self) -> None:
+        """Stop the worker (waiting for a running inference), then destroy the node."""
+        self._running = False
+        worker = getattr(self, '_worker', None)
+        if worker is not None:
+            worker.stop(timeout_s=10.0)
+        super().destroy_node()

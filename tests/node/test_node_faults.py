@@ -1,0 +1,191 @@
+"""InsMapperNode in one process over DDS with a fake mapper: outputs, faults, overload."""
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
+pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
+
+from insmapper_ros.node.diagnostics import values_of  # noqa: E402
+from msg_conversions.image import encoded_to_compressed_msg, rgb_to_image_msg  # noqa: E402
+from msg_conversions.map_elements import msg_to_elements  # noqa: E402
+from tests.node.harness import CAMS, T0, FakeMapper, Harness  # noqa: E402
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture
+def harness():
+    h = Harness(FakeMapper())
+    h.setup_calibration()
+    yield h
+    h.close()
+
+
+def fault_count(h, key):
+    return h.node.health().faults.get(key, 0)
+
+
+def assert_resumes(h, k):
+    stamp = h.publish_frame(k)
+    h.wait_output(stamp)
+
+
+def test_every_set_yields_one_output_with_its_stamp_and_markers_agree(harness):
+    h = harness
+    stamps = []
+    for k in range(4):
+        stamps.append(h.publish_frame(k))
+        h.wait_output(stamps[-1])
+    assert h.output_stamps() == stamps
+    h.wait_for(lambda: len(h.markers) == 4, 'markers')
+    for out, markers in zip(h.outputs, h.markers, strict=True):
+        assert out.header.frame_id == 'base_link'
+        assert out.processing_time_ms > 0.0
+        elements = msg_to_elements(out)
+        assert markers.markers[0].action == 3  # DELETEALL first
+        strips = markers.markers[1:]
+        assert len(strips) == len(elements)
+        for element, strip in zip(elements, strips, strict=True):
+            assert strip.header.stamp == out.header.stamp
+            assert strip.ns == element.class_name
+            got = np.array([[p.x, p.y] for p in strip.points])
+            np.testing.assert_allclose(got, element.points_m, atol=1e-5)
+    h.wait_for(lambda: any(s.name == 'insmapper_node: inference' and
+                           values_of(s).get('outputs') == '4'
+                           for d in h.diagnostics for s in d.status), 'diagnostics')
+
+
+def test_corrupt_jpeg_is_counted_and_output_resumes(harness):
+    h = harness
+    bad = encoded_to_compressed_msg(b'\xff\xd8\xff garbage', h.types, T0, 'cam_back_optical')
+    h.publish_frame(0, replace={'cam_back': bad})
+    h.wait_for(lambda: fault_count(h, 'fault/decode/cam_back') == 1, 'decode fault')
+    assert h.output_stamps() == []
+    h.wait_for(lambda: any(values_of(s).get('fault/decode/cam_back') == '1'
+                           for d in h.diagnostics for s in d.status), 'fault in diagnostics')
+    assert_resumes(h, 1)
+
+
+def test_wrong_encoding_is_counted_and_output_resumes(harness):
+    h = harness
+    raw = rgb_to_image_msg(np.zeros((24, 32, 3), np.uint8), h.types, T0, 'cam_front_optical')
+    raw.encoding = '32FC1'
+    bad = encoded_to_compressed_msg(bytes(raw.data[:100]), h.types, T0, 'cam_front_optical')
+    bad.format = 'bayer_rggb8; tiff compressed'
+    h.publish_frame(0, replace={'cam_front': bad})
+    h.wait_for(lambda: fault_count(h, 'fault/decode/cam_front') == 1, 'decode fault')
+    assert_resumes(h, 1)
+
+
+def test_missing_camera_info_then_recovers(harness):
+    h = harness
+    h.publish_info('cam_back', k=np.full((3, 3), np.nan))  # invalid replaces the valid one
+    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') >= 1, 'invalid info')
+    h.publish_frame(0)
+    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') >= 2, 'set skipped')
+    assert h.output_stamps() == []
+    h.publish_info('cam_back')
+    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_back'), 'good info')
+    assert_resumes(h, 1)
+
+
+def test_missing_transform_then_recovers():
+    h = Harness(FakeMapper())
+    try:
+        h.publish_tf(cameras=('cam_front',))
+        for cam in CAMS:
+            h.publish_info(cam)
+        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_frame(0)
+        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
+        h.publish_tf(cameras=('cam_back',))
+        h.wait_for(lambda: 'cam_back_optical' in h.node._tf.frames, 'tf')
+        assert_resumes(h, 1)
+    finally:
+        h.close()
+
+
+def test_silent_camera_is_named_and_output_resumes(harness):
+    h = harness
+    for k in range(3):
+        h.publish_frame(k, skip=('cam_back',))
+    h.wait_for(lambda: h.node.health().waiting_for == ('cam_back',), 'waiting_for cam_back')
+    h.wait_for(lambda: any(s.name == 'insmapper_node: synchronisation'
+                           and values_of(s).get('waiting_for') == 'cam_back'
+                           for d in h.diagnostics for s in d.status), 'sync diagnostics')
+    assert h.output_stamps() == []
+    assert_resumes(h, 3)
+    h.wait_for(lambda: h.node.health().sets_failed == 3, 'failed sets counted')
+    assert 'cam_back' in h.node.health().last_failure
+
+
+def test_mis_sized_image_is_counted_and_output_resumes(harness):
+    h = harness
+    big = h.image_msg('cam_front', T0, width=40, height=24)
+    h.publish_frame(0, replace={'cam_front': big})
+    h.wait_for(lambda: fault_count(h, 'fault/size/cam_front') == 1, 'size fault')
+    assert_resumes(h, 1)
+
+
+def test_nan_calibration_is_counted_and_output_resumes(harness):
+    h = harness
+    h.publish_info('cam_front', k=np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, np.inf]]))
+    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_front') == 1, 'nan info')
+    h.publish_info('cam_front')
+    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_front'), 'good info')
+    assert_resumes(h, 0)
+
+
+def test_raw_transport_bgr8():
+    h = Harness(FakeMapper(), params={'image_transport': 'raw'})
+    try:
+        h.setup_calibration()
+        replace = {c: rgb_to_image_msg(np.zeros((24, 32, 3), np.uint8), h.types, T0,
+                                       f'{c}_optical', 'bgr8') for c in CAMS}
+        stamp = h.publish_frame(0, replace=replace)
+        h.wait_output(stamp)
+    finally:
+        h.close()
+
+
+def test_overload_drops_are_counted_and_published_sets_are_newest():
+    mapper = FakeMapper(delay_s=0.3)
+    h = Harness(mapper)
+    try:
+        h.setup_calibration()
+        stamps = []
+        for k in range(12):  # 50 Hz, far faster than 0.3 s per set
+            stamps.append(h.publish_frame(k))
+            time.sleep(0.02)
+        h.wait_output(stamps[-1], timeout_s=20.0)
+        assert h.node._worker.wait_idle(5.0)
+        out = h.output_stamps()
+        assert out == sorted(out) and len(set(out)) == len(out)
+        assert out[-1] == stamps[-1]
+        assert len(out) < len(stamps)
+        health = h.node.health()
+        assert health.sets_dropped > 0
+        # Every formed set was either published or replaced by a newer one (latest wins).
+        assert health.sets_dropped + len(out) == health.sets_formed
+        assert health.outputs == len(out)
+        h.wait_for(lambda: any(values_of(st).get('sets_dropped') == str(health.sets_dropped)
+                               for d in h.diagnostics for st in d.status), 'drops in diagnostics')
+    finally:
+        h.close()
+
+
+def test_live_parameter_change_and_refusals(harness):
+    from rclpy.parameter import Parameter
+    h = harness
+    ok = h.node.set_parameters([Parameter('output.markers', value=False)])[0]
+    assert ok.successful
+    refused = h.node.set_parameters([Parameter('output.score_threshold', value=2.0)])[0]
+    assert not refused.successful and 'score_threshold' in refused.reason
+    refused = h.node.set_parameters([Parameter('model.device', value='cpu')])[0]
+    assert not refused.successful and 'read-only' in refused.reason
+    stamp = h.publish_frame(0)
+    h.wait_output(stamp)
+    assert h.markers == []
