@@ -1,0 +1,369 @@
+"""Synthetic surround-camera frames from a vector map: inverse perspective rendering.
+
+For each frame the local map is rasterised top-down into a ground texture
+(:mod:`insmapper_ros.data.texture`); every camera pixel's ray is intersected with the ground and
+the texture is sampled there; rays that miss the ground see a sky gradient with a distant skyline.
+Photometric randomisation (:mod:`insmapper_ros.data.appearance`) varies per frame.
+
+Method:
+    The ground is a plane per camera, so the image -> ground mapping is a homography and the
+    texture lookup is one ``cv2.warpPerspective`` per mip level (no per-pixel ray arrays to
+    build). A 2x pyramid of the texture is blended per pixel by the ground footprint of the pixel
+    (level of detail from the geometric mean of the along- and across-ray footprints), which
+    stops far paint from aliasing into sparkle. Ground beyond ``max_distance_m`` fades into the
+    horizon haze.
+
+Approximations (documented deviations from a full ray caster):
+    - Flat ground is the plane z = 0 of the ``map`` frame. With a ``ground_height`` function the
+      ground seen by each camera is the least-squares plane through the height at the points its
+      rays hit within ``max_distance_m`` (two fixed-point rounds starting from the height under
+      the ego), i.e. slopes are kept, curvature within one camera's view is not.
+    - Paint, kerbs and crossings are flat texture; the kerb is not raised.
+    - No occluding objects are drawn.
+
+Frames: ``map`` is the global frame of the vector map, ``base_link`` the vehicle, camera optical
+frames are z forward, x right, y down; a pixel is ``K @ (R p + t)`` in optical coordinates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from insmapper_ros.data.appearance import (
+    FrameLighting,
+    SceneAppearance,
+    sample_frame_lighting,
+    sample_scene_appearance,
+)
+from insmapper_ros.data.sky import Skyline, render_sky, sample_skyline
+from insmapper_ros.data.texture import GroundTexture, rasterise_ground
+from insmapper_ros.data.world import World
+from insmapper_ros.errors import CalibrationError, ConfigError, InputError
+from insmapper_ros.rig import CameraModel, Rig
+from insmapper_ros.vector_map import VectorMap
+
+GroundHeight = Callable[[np.ndarray], np.ndarray]
+
+_PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground plane
+_VIGNETTE = 0.25  # brightness lost at the image corners
+_NOISE_SCALE = 32.0  # int8 sensor-noise tile holds N(0, 1) * this
+_NOISE_MARGIN = 64  # extra tile pixels for a random offset per camera and frame
+
+
+@dataclass(frozen=True)
+class _CameraRays:
+    """Per-camera constants, computed once per rig.
+
+    Attributes:
+        camera: the camera.
+        ray_a: (W,) float32 optical ray x / z per pixel column, ``(u - cx) / fx``.
+        ray_b: (H,) float32 optical ray y / z per pixel row, ``(v - cy) / fy``.
+        ray_norm: (H, W) float32 length of the optical ray ``(a, b, 1)``.
+        log_norm: (H, W) float32 ``1.5 * log2(ray_norm)`` (level-of-detail term).
+        vignette: (H, W, 3) uint8 lens fall-off, 255 at the principal point.
+        focal_px: mean focal length in pixels.
+    """
+
+    camera: CameraModel
+    ray_a: np.ndarray
+    ray_b: np.ndarray
+    ray_norm: np.ndarray
+    log_norm: np.ndarray
+    vignette: np.ndarray
+    focal_px: float
+
+
+def _camera_rays(camera: CameraModel) -> _CameraRays:
+    """Precompute the ray grid of one camera (pinhole, no skew)."""
+    k = camera.intrinsics
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    a = ((np.arange(camera.width) - cx) / fx).astype(np.float32)
+    b = ((np.arange(camera.height) - cy) / fy).astype(np.float32)
+    norm = np.sqrt(a[None, :] ** 2 + b[:, None] ** 2 + 1.0).astype(np.float32)
+    du = (np.arange(camera.width, dtype=np.float32) - cx)[None, :]
+    dv = (np.arange(camera.height, dtype=np.float32) - cy)[:, None]
+    radius2 = (du ** 2 + dv ** 2) / (0.25 * (camera.width ** 2 + camera.height ** 2))
+    fall_off = np.clip(255.0 * (1.0 - _VIGNETTE * radius2), 0, 255).astype(np.uint8)
+    return _CameraRays(camera, a, b, norm, (1.5 * np.log2(norm)).astype(np.float32),
+                       cv2.cvtColor(fall_off, cv2.COLOR_GRAY2RGB), float(0.5 * (fx + fy)))
+
+
+@dataclass(frozen=True)
+class _Plane:
+    """Ground plane ``normal . p = offset`` in the ``map`` frame, unit normal with z > 0."""
+
+    normal: np.ndarray
+    offset: float
+
+
+def _intersect(origin: np.ndarray, dirs: np.ndarray, plane: _Plane) -> tuple[np.ndarray, ...]:
+    """Ray-plane hits: (N, 3) ``dirs`` from ``origin`` -> (hit points (N, 3), t (N,), ok (N,))."""
+    denom = dirs @ plane.normal
+    num = plane.offset - origin @ plane.normal
+    ok = denom < -1e-6
+    t = np.where(ok, num / np.where(ok, denom, -1.0), 0.0)
+    ok &= t > 0
+    return origin + t[:, None] * dirs, t, ok
+
+
+def _fit_plane(ground_height: GroundHeight, ego_xy: np.ndarray, origin: np.ndarray,
+               dirs: np.ndarray, max_distance_m: float) -> _Plane:
+    """Least-squares ground plane under the rays of one camera (see the module docstring)."""
+    z_ego = float(np.asarray(ground_height(ego_xy[None, :]), dtype=np.float64).reshape(-1)[0])
+    plane = _Plane(np.array([0.0, 0.0, 1.0]), z_ego)
+    for _ in range(2):
+        hits, t, ok = _intersect(origin, dirs, plane)
+        ok &= t * np.linalg.norm(dirs, axis=1) < max_distance_m
+        xy = np.concatenate([ego_xy[None, :], hits[ok, :2]])
+        if len(xy) < 4:
+            break
+        z = np.asarray(ground_height(xy), dtype=np.float64).reshape(-1)
+        # z = c0 + c1 (x - ex) + c2 (y - ey), centred on the ego for conditioning.
+        design = np.column_stack([np.ones(len(xy)), xy - ego_xy])
+        coef = np.linalg.lstsq(design, z, rcond=None)[0]
+        normal = np.array([-coef[1], -coef[2], 1.0])
+        scale = np.linalg.norm(normal)
+        candidate = _Plane(normal / scale, (coef[0] - coef[1:] @ ego_xy) / scale)
+        if candidate.offset - origin @ candidate.normal >= 0:
+            break  # the camera would be under the fitted plane: keep the previous one
+        plane = candidate
+    return plane
+
+
+class Renderer:
+    """Renders one RGB image per rig camera from a vector map and an ego pose.
+
+    Per-camera ray grids are cached at construction, so one renderer serves every frame of a rig.
+    Deterministic: the same map, pose and seeds give bit-identical images.
+
+    Args:
+        rig: the camera rig; images come out in its camera order, each at its camera's size.
+        texture_resolution_m: ground texture metres per pixel (0.05 keeps 0.15 m paint 3 px wide).
+        max_distance_m: ground range drawn around the ego, metres; beyond it the ground fades into
+            the horizon haze (fading starts at ``fade_start`` of this distance).
+        mip_levels: texture pyramid levels blended by pixel footprint (1 disables filtering).
+        fade_start: fraction of ``max_distance_m`` where the haze starts.
+
+    Raises:
+        ConfigError: when a setting is out of range or the rig has no cameras.
+    """
+
+    def __init__(self, rig: Rig, texture_resolution_m: float = 0.05,
+                 max_distance_m: float = 45.0, mip_levels: int = 4,
+                 fade_start: float = 0.6) -> None:
+        if not rig.cameras:
+            raise ConfigError(f'rig {rig.name!r} has no cameras')
+        if not 0.005 <= texture_resolution_m <= 1.0:
+            raise ConfigError(f'texture_resolution_m must be in [0.005, 1], '
+                              f'got {texture_resolution_m}')
+        if not 1.0 < max_distance_m <= 500.0:
+            raise ConfigError(f'max_distance_m must be in (1, 500], got {max_distance_m}')
+        if not 1 <= mip_levels <= 8:
+            raise ConfigError(f'mip_levels must be in [1, 8], got {mip_levels}')
+        if not 0.0 <= fade_start < 1.0:
+            raise ConfigError(f'fade_start must be in [0, 1), got {fade_start}')
+        self.rig = rig
+        self.texture_resolution_m = float(texture_resolution_m)
+        self.max_distance_m = float(max_distance_m)
+        self.mip_levels = int(mip_levels)
+        self.fade_start = float(fade_start)
+        self._rays = tuple(_camera_rays(cam) for cam in rig.cameras)
+        # One shared sensor-noise tile; each camera reads a random window of it per frame,
+        # much cheaper than drawing fresh Gaussian noise for every pixel.
+        tile_shape = (max(c.height for c in rig.cameras) + _NOISE_MARGIN,
+                      max(c.width for c in rig.cameras) + _NOISE_MARGIN, 3)
+        noise = np.random.default_rng(0).standard_normal(tile_shape, dtype=np.float32)
+        self._noise = np.clip(noise * _NOISE_SCALE, -127, 127).astype(np.int8)
+
+    def render(self, vector_map: VectorMap, map_from_base: np.ndarray, seed: int,
+               ground_height: GroundHeight | None = None,
+               scene_seed: int | None = None) -> list[np.ndarray]:
+        """Render all cameras of the rig at one ego pose.
+
+        Args:
+            vector_map: the map, ``map`` frame.
+            map_from_base: (4, 4) ``map <- base_link`` ego pose.
+            seed: frame seed (lighting, exposure, blur, noise).
+            ground_height: optional (N, 2) map x, y -> (N,) ground z; ``None`` is the plane
+                z = 0 of the ``map`` frame.
+            scene_seed: seed of the scene's materials, paint wear and dash patterns, which should
+                stay fixed along a drive; ``None`` uses ``seed``.
+
+        Returns:
+            One (H, W, 3) uint8 RGB image per rig camera, in rig order.
+
+        Raises:
+            InputError: when ``map_from_base`` is not a finite 4x4 matrix.
+        """
+        pose = np.asarray(map_from_base, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise InputError(f'map_from_base must be a finite 4x4 matrix, got {pose.tolist()}')
+        scene_seed = seed if scene_seed is None else scene_seed
+        scene_rng = np.random.default_rng(np.random.SeedSequence([scene_seed % 2 ** 32, 1]))
+        style = sample_scene_appearance(scene_rng)
+        skyline = sample_skyline(scene_rng, style)
+        frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
+        lighting = sample_frame_lighting(frame_rng)
+
+        texture = rasterise_ground(vector_map, pose[:2, 3], self.max_distance_m,
+                                   self.texture_resolution_m, style, scene_seed)
+        pyramid = [texture.image]
+        for _ in range(self.mip_levels - 1):
+            pyramid.append(cv2.pyrDown(pyramid[-1]))
+        return [self._render_camera(rays, pose, texture, pyramid, style, skyline, lighting,
+                                    frame_rng, ground_height) for rays in self._rays]
+
+    def render_world_frame(self, world: World, pose_index: int, seed: int) -> list[np.ndarray]:
+        """Render the rig at one pose of a world.
+
+        The scene materials come from ``seed`` (fixed along the drive); the lighting of each
+        frame from ``seed`` and ``pose_index``.
+
+        Args:
+            world: the world; its rig must have this renderer's camera names in order.
+            pose_index: index into ``world.poses``.
+            seed: scene seed.
+
+        Returns:
+            One (H, W, 3) uint8 RGB image per camera, in rig order.
+
+        Raises:
+            CalibrationError: when the world's rig differs from the renderer's.
+            IndexError: when ``pose_index`` is out of range.
+        """
+        if world.rig.camera_names != self.rig.camera_names:
+            raise CalibrationError(f'world {world.name!r} has cameras {world.rig.camera_names}, '
+                                   f'renderer has {self.rig.camera_names}')
+        if not 0 <= pose_index < len(world.poses):
+            raise IndexError(f'pose_index {pose_index} out of range for world {world.name!r} '
+                             f'with {len(world.poses)} poses')
+        frame_seed = int(np.random.SeedSequence([seed % 2 ** 32, pose_index]).generate_state(1)[0])
+        return self.render(world.vector_map, world.poses[pose_index].map_from_base, frame_seed,
+                           world.ground_height, scene_seed=seed)
+
+    def _render_camera(self, rays: _CameraRays, map_from_base: np.ndarray,
+                       texture: GroundTexture, pyramid: list[np.ndarray],
+                       style: SceneAppearance, skyline: Skyline, lighting: FrameLighting,
+                       rng: np.random.Generator,
+                       ground_height: GroundHeight | None) -> np.ndarray:
+        """Ground, sky and photometric effects of one camera -> (H, W, 3) uint8 RGB."""
+        cam = rays.camera
+        map_from_optical = map_from_base @ cam.base_from_optical
+        rot, origin = map_from_optical[:3, :3], map_from_optical[:3, 3]
+        if ground_height is None:
+            plane = _Plane(np.array([0.0, 0.0, 1.0]), 0.0)
+        else:
+            rows = np.linspace(0, cam.height - 1, _PLANE_SAMPLES[0]).astype(int)
+            cols = np.linspace(0, cam.width - 1, _PLANE_SAMPLES[1]).astype(int)
+            a, b = np.meshgrid(rays.ray_a[cols], rays.ray_b[rows])
+            dirs = np.stack([a.ravel(), b.ravel(), np.ones(a.size)], axis=1) @ rot.T
+            plane = _fit_plane(ground_height, map_from_base[:2, 3], origin, dirs,
+                               self.max_distance_m)
+        height = float(origin @ plane.normal - plane.offset)  # camera above ground, metres
+
+        # n . d_map per pixel, separable in the optical ray (a, b, 1): (H, W).
+        g = (rot.T @ plane.normal).astype(np.float32)
+        w = g[0] * rays.ray_a[None, :] + g[1] * rays.ray_b[:, None] + g[2]
+        image = np.empty((cam.height, cam.width, 3), dtype=np.uint8)
+        if height > 0:
+            # Range along each ray to the ground; inf for rays that miss it.
+            down = np.maximum(-w, np.float32(1e-6))
+            distance = np.where(w < 0, np.float32(height) * rays.ray_norm / down, np.inf)
+            start = self.fade_start * self.max_distance_m
+            fog = np.clip((distance - start) / (self.max_distance_m - start), 0.0, 1.0)
+            ground_rows = np.flatnonzero((fog < 1.0).any(axis=1))
+            if len(ground_rows):
+                r0, r1 = int(ground_rows[0]), int(ground_rows[-1]) + 1
+                image[r0:r1] = self._ground(rays, rot, origin, plane.normal, height,
+                                            down[r0:r1], r0, texture, pyramid)
+        else:
+            fog = np.ones(w.shape, dtype=np.float32)  # under the ground plane: sky only
+        sky_rows = np.flatnonzero((fog > 0.0).any(axis=1))
+        if len(sky_rows):
+            r0, r1 = int(sky_rows[0]), int(sky_rows[-1]) + 1
+            a, b = rays.ray_a[None, :], rays.ray_b[r0:r1, None]
+            r = rot.astype(np.float32)
+            dir_x = r[0, 0] * a + r[0, 1] * b + r[0, 2]
+            dir_y = r[1, 0] * a + r[1, 1] * b + r[1, 2]
+            sky = render_sky(dir_x, dir_y, w[r0:r1] / rays.ray_norm[r0:r1], style, skyline,
+                             -abs(height) / self.max_distance_m)
+            sky = np.clip(sky, 0, 255).astype(np.uint8)
+            # Far ground fades into whatever lies behind it (haze or skyline).
+            haze = fog[r0:r1].astype(np.float32)
+            image[r0:r1] = cv2.blendLinear(sky, image[r0:r1], haze, 1.0 - haze)
+        return self._photometric(image, rays, lighting, rng)
+
+    def _ground(self, rays: _CameraRays, rot: np.ndarray, origin: np.ndarray,
+                normal: np.ndarray, height: float, down: np.ndarray, row0: int,
+                texture: GroundTexture, pyramid: list[np.ndarray]) -> np.ndarray:
+        """Texture on the ground plane for image rows ``row0 .. row0 + h``.
+
+        Args:
+            rays: the camera's ray grid.
+            rot: (3, 3) rotation ``map <- optical``.
+            origin: (3,) camera centre in the ``map`` frame, metres.
+            normal: (3,) unit ground-plane normal, ``map`` frame.
+            height: camera height above the plane, metres (> 0).
+            down: (h, W) float32 ``-(n . d)`` of the rows' rays (clamped > 0).
+            row0: first image row of the block.
+            texture: the ground texture (level 0 geometry).
+            pyramid: texture levels, each half the size of the previous.
+
+        Returns:
+            (h, W, 3) uint8 RGB.
+        """
+        cam = rays.camera
+        rows = down.shape[0]
+        # Homography pixel -> texture. A ray d hits the plane at p_xy = o_xy + t d_xy with
+        # t = height / -(n . d), i.e. homogeneous (o_xy (n . d) - height d_xy, n . d).
+        ground_from_ray = np.stack([origin[0] * normal - height * np.array([1.0, 0.0, 0.0]),
+                                    origin[1] * normal - height * np.array([0.0, 1.0, 0.0]),
+                                    normal]) @ rot
+        shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, row0], [0.0, 0.0, 1.0]])
+        tex_from_pixel = (texture.texture_from_map @ ground_from_ray
+                          @ np.linalg.inv(cam.intrinsics) @ shift)
+        # Level of detail: log2 of the pixel footprint over the texel size, with the footprint
+        # the geometric mean of across-ray (r / f) and along-ray (r / (f cos i)) extents:
+        # r / (f sqrt(cos i)) = height |d|^1.5 / (f (-n . d)^1.5).
+        lod = (np.float32(np.log2(height / (rays.focal_px * texture.resolution_m)))
+               + rays.log_norm[row0:row0 + rows] - np.float32(1.5) * np.log2(down))
+        ground = None
+        for level, tex in enumerate(pyramid):
+            weight = np.clip(lod - (level - 1), 0.0, 1.0) if level else None
+            need = np.flatnonzero((weight > 0).any(axis=1)) if level else np.arange(rows)
+            if len(need) == 0:
+                break
+            r0, r1 = int(need[0]), int(need[-1]) + 1
+            scale = np.diag([0.5 ** level, 0.5 ** level, 1.0])
+            offset = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]])
+            warped = cv2.warpPerspective(
+                tex, scale @ tex_from_pixel @ offset, (cam.width, r1 - r0),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+            if ground is None:
+                ground = warped
+            else:
+                part = weight[r0:r1]
+                ground[r0:r1] = cv2.blendLinear(warped, ground[r0:r1], part, 1.0 - part)
+        return ground
+
+    def _photometric(self, image: np.ndarray, rays: _CameraRays, lighting: FrameLighting,
+                     rng: np.random.Generator) -> np.ndarray:
+        """Exposure, white balance, gamma, vignetting, blur and sensor noise, on uint8 RGB."""
+        cam = rays.camera
+        exposure = lighting.gain * (1.0 + lighting.exposure_jitter * rng.standard_normal())
+        levels = np.arange(256, dtype=np.float64)[:, None] / 255.0
+        curve = np.clip(levels * exposure * lighting.tint_rgb[None, :], 0.0, 1.0)
+        lut = np.round(255.0 * curve ** lighting.gamma).astype(np.uint8)[None]  # (1, 256, 3)
+        out = cv2.LUT(image, lut)
+        out = cv2.multiply(out, rays.vignette, scale=1.0 / 255.0)
+        sigma = lighting.blur_sigma_px * cam.width / 1600.0
+        if sigma > 0.3:
+            out = cv2.GaussianBlur(out, (0, 0), sigma)
+        dy, dx = rng.integers(0, _NOISE_MARGIN + 1, size=2)
+        window = self._noise[dy:dy + cam.height, dx:dx + cam.width]
+        return cv2.addWeighted(out, 1.0, window, lighting.noise_sigma / _NOISE_SCALE, 0.0,
+                               dtype=cv2.CV_8U)

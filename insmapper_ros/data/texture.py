@@ -1,0 +1,300 @@
+"""Top-down ground texture around the ego: the image the renderer drapes onto the ground.
+
+The local map is rasterised into an axis-aligned RGB image in the ``map`` frame: asphalt inside
+the union of the drivable areas, a kerb band just outside it, an optional sidewalk, then a verge;
+lane paint as solid or dashed white / yellow strokes of real width (double lines as two strokes);
+zebra stripes inside crossings. Shade noise, repaired patches, paint wear and shadows are
+*world-anchored* (hashed from integer cells of the ``map`` frame), so one point of the road looks
+the same from every frame of a drive.
+
+Texture pixel convention: pixel ``(row, col)`` has its centre at map
+``x = origin_x + col * resolution_m``, ``y = origin_y + row * resolution_m`` (so the image is the
+map seen from below; only the renderer reads it). The origin is a whole multiple of the
+resolution, which keeps the texture grid itself anchored to the world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from insmapper_ros.data.appearance import SceneAppearance
+from insmapper_ros.data.paint import (
+    clean_polyline,
+    crossing_axis,
+    dash_pattern,
+    dash_segments,
+    offset_polyline,
+)
+from insmapper_ros.vector_map import VectorMap
+
+_SHIFT = 3  # cv2 fixed-point bits: sub-pixel accurate drawing (1/8 px)
+_GRAIN_TILE = 256  # side of the repeating fine-grain tile, texture pixels
+_LOW = 4  # downsampling of the smooth shade fields
+
+
+@dataclass(frozen=True)
+class GroundTexture:
+    """An RGB ground texture on an axis-aligned grid of the ``map`` frame.
+
+    Attributes:
+        image: (Ht, Wt, 3) uint8 RGB.
+        origin_xy: (2,) float64 map x, y (metres) of the centre of pixel (row 0, col 0).
+        resolution_m: metres per pixel along both axes.
+    """
+
+    image: np.ndarray
+    origin_xy: np.ndarray
+    resolution_m: float
+
+    @property
+    def texture_from_map(self) -> np.ndarray:
+        """(3, 3) affine map x, y (metres, homogeneous) -> texture col, row (pixels)."""
+        r = self.resolution_m
+        return np.array([[1.0 / r, 0.0, -self.origin_xy[0] / r],
+                         [0.0, 1.0 / r, -self.origin_xy[1] / r],
+                         [0.0, 0.0, 1.0]])
+
+    def map_to_pixel(self, points_xy: np.ndarray) -> np.ndarray:
+        """(N, 2) map x, y metres -> (N, 2) float64 texture col, row."""
+        points = np.asarray(points_xy, dtype=np.float64)[:, :2]
+        return (points - self.origin_xy) / self.resolution_m
+
+
+def _splitmix(values: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser on uint64 arrays: a cheap, well-mixed integer hash."""
+    z = values + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def _cell_values(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+    """Hash integer cell indices (Ny,) x (Nx,) to a (Ny, Nx) float32 grid in [-1, 1]."""
+    with np.errstate(over='ignore'):
+        key = (iy.astype(np.int64).astype(np.uint64)[:, None] * np.uint64(0x100000001B3)
+               ^ ix.astype(np.int64).astype(np.uint64)[None, :]
+               ^ np.uint64(seed % (2 ** 63)) * np.uint64(0x9E3779B97F4A7C15))
+        hashed = _splitmix(key)
+    return ((hashed >> np.uint64(40)).astype(np.float32) / float(1 << 24)) * 2.0 - 1.0
+
+
+def _axis_weights(start_m: float, count: int, resolution_m: float,
+                  cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth interpolation weights (count, n_cells) of pixel centres between cell nodes."""
+    u = (start_m + np.arange(count) * resolution_m) / cell_m
+    first = int(np.floor(u[0]))
+    i = np.floor(u).astype(np.int64) - first
+    f = u - np.floor(u)
+    f = f * f * (3.0 - 2.0 * f)  # smoothstep hides the grid of plain bilinear value noise
+    n_cells = int(i[-1]) + 2
+    weights = np.zeros((count, n_cells), dtype=np.float32)
+    rows = np.arange(count)
+    weights[rows, i] = 1.0 - f
+    weights[rows, i + 1] = f
+    return weights, np.arange(first, first + n_cells)
+
+
+def world_noise(origin_xy: np.ndarray, shape: tuple[int, int], resolution_m: float,
+                cell_m: float, seed: int) -> np.ndarray:
+    """World-anchored smooth value noise on a texture grid.
+
+    Node values are hashed from the integer cell index ``floor(map_xy / cell_m)`` and the seed,
+    then interpolated with separable smoothstep weights (two small matrix products), so the value
+    at a map point does not depend on where the texture happens to start.
+
+    Args:
+        origin_xy: (2,) map x, y of the centre of texture pixel (0, 0), metres.
+        shape: (rows, cols) of the texture.
+        resolution_m: metres per texture pixel.
+        cell_m: noise feature size, metres.
+        seed: noise seed.
+
+    Returns:
+        (rows, cols) float32 in [-1, 1].
+    """
+    wx, ix = _axis_weights(float(origin_xy[0]), shape[1], resolution_m, cell_m)
+    wy, iy = _axis_weights(float(origin_xy[1]), shape[0], resolution_m, cell_m)
+    grid = _cell_values(ix, iy, seed)
+    # (rows, ny) @ (ny, nx) @ (nx, cols) -> (rows, cols). cv2.gemm rather than numpy's BLAS,
+    # whose thread pool costs more than these small products on a busy machine.
+    return cv2.gemm(cv2.gemm(wy, grid, 1.0, None, 0.0), wx, 1.0, None, 0.0,
+                    flags=cv2.GEMM_2_T)
+
+
+def _grain(origin_px: tuple[int, int], shape: tuple[int, int], seed: int) -> np.ndarray:
+    """Fine grain in [-1, 1]: a repeating tile indexed by absolute texture pixel (anchored)."""
+    tile = np.random.default_rng(seed).uniform(-1.0, 1.0, (_GRAIN_TILE, _GRAIN_TILE))
+    tile = np.roll(tile.astype(np.float32), (-origin_px[1], -origin_px[0]), axis=(0, 1))
+    reps = (shape[0] // _GRAIN_TILE + 1, shape[1] // _GRAIN_TILE + 1)
+    return np.tile(tile, reps)[:shape[0], :shape[1]]
+
+
+def _in_view(points_px: np.ndarray, shape: tuple[int, int], margin: float) -> bool:
+    """True when the bounding box of (N, 2) col, row points overlaps the texture."""
+    lo, hi = points_px.min(axis=0), points_px.max(axis=0)
+    return bool(hi[0] >= -margin and hi[1] >= -margin
+                and lo[0] <= shape[1] + margin and lo[1] <= shape[0] + margin)
+
+
+def _fixed(points_px: np.ndarray) -> np.ndarray:
+    """(N, 2) float pixel coordinates -> int32 cv2 fixed-point coordinates."""
+    return np.round(points_px * (1 << _SHIFT)).astype(np.int32)
+
+
+def _draw_dividers(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
+                   scene_seed: int, alpha: np.ndarray, colour: np.ndarray) -> None:
+    """Draw every divider's strokes into the paint alpha and colour layers (in place)."""
+    res = texture.resolution_m
+    thickness = max(1, round(style.paint_width_m / res))
+    half_spacing = 0.5 * (style.paint_width_m + style.double_gap_m)
+    for line in vector_map.dividers:
+        pts = clean_polyline(line.points)
+        if len(pts) < 2 or not _in_view(texture.map_to_pixel(pts), alpha.shape, 2 * thickness):
+            continue
+        strokes = ([offset_polyline(pts, half_spacing), offset_polyline(pts, -half_spacing)]
+                   if line.double else [pts])
+        if line.style == 'dashed':
+            dash, gap, phase = dash_pattern(pts, scene_seed)
+            strokes = [d for s in strokes for d in dash_segments(s, dash, gap, phase)]
+        if not strokes:
+            continue
+        rgb = style.yellow_rgb if line.color == 'yellow' else style.white_rgb
+        polys = [_fixed(texture.map_to_pixel(s)) for s in strokes]
+        cv2.polylines(alpha, polys, False, 255, thickness, cv2.LINE_AA, _SHIFT)
+        # The colour layer is drawn wider than the alpha so the anti-aliased fringe of the
+        # alpha never blends towards the layer's unpainted black.
+        cv2.polylines(colour, polys, False, tuple(float(c) for c in rgb), thickness + 2,
+                      cv2.LINE_8, _SHIFT)
+
+
+def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
+                    alpha: np.ndarray, colour: np.ndarray) -> None:
+    """Draw zebra stripes clipped to each crossing polygon (in place)."""
+    res = texture.resolution_m
+    rows, cols = alpha.shape
+    period = style.zebra_bar_m + style.zebra_gap_m
+    for ring in vector_map.crossings:
+        pts = clean_polyline(ring)
+        if len(pts) < 3:
+            continue
+        px = texture.map_to_pixel(pts)
+        if not _in_view(px, alpha.shape, 1.0):
+            continue
+        c0, r0 = np.maximum(np.floor(px.min(axis=0)).astype(int), 0)
+        c1, r1 = np.minimum(np.ceil(px.max(axis=0)).astype(int) + 1, [cols, rows])
+        if c1 <= c0 or r1 <= r0:
+            continue
+        mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        cv2.fillPoly(mask, [_fixed(px - [c0, r0])], 255, cv2.LINE_AA, _SHIFT)
+        axis, start = crossing_axis(pts)
+        # Position of each ROI pixel centre along the long axis, metres.
+        xs = texture.origin_xy[0] + (c0 + np.arange(c1 - c0)) * res
+        ys = texture.origin_xy[1] + (r0 + np.arange(r1 - r0)) * res
+        along = ys[:, None] * axis[1] + xs[None, :] * axis[0] - start
+        phase = np.mod(along - 0.5 * style.zebra_gap_m, period)
+        # Anti-aliased bar edges: a one-pixel ramp at both sides of each bar.
+        bar = np.clip(np.minimum(phase, style.zebra_bar_m - phase) / res + 0.5, 0.0, 1.0)
+        stripes = (mask.astype(np.float32) * bar).astype(np.uint8)
+        roi = alpha[r0:r1, c0:c1]
+        np.maximum(roi, stripes, out=roi)
+        colour[r0:r1, c0:c1][stripes > 0] = style.white_rgb.astype(np.uint8)
+
+
+def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
+           shape: tuple[int, int]) -> np.ndarray:
+    """(rows, cols) uint8 zone index: 0 road, 1 kerb, 2 sidewalk, 3 verge."""
+    road = np.zeros(shape, dtype=np.uint8)
+    polys = []
+    for ring in vector_map.drivable_areas:
+        pts = clean_polyline(ring)
+        if len(pts) < 3:
+            continue
+        px = texture.map_to_pixel(pts)
+        if _in_view(px, shape, 1.0):
+            polys.append(_fixed(px))
+    if polys:
+        # Each polygon separately: fillPoly of a list uses even-odd filling, which would cut
+        # holes where neighbouring drivable polygons overlap.
+        for poly in polys:
+            cv2.fillPoly(road, [poly], 255, cv2.LINE_8, _SHIFT)
+    # Distance to the road in metres, outside it (0 inside). The kerb is found from the union
+    # of all drivable polygons, so seams between adjacent polygons get no kerb.
+    dist = cv2.distanceTransform(255 - road, cv2.DIST_L2, 3) * texture.resolution_m
+    zone = (dist > 0).astype(np.uint8)
+    zone += dist > style.kerb_width_m
+    zone += dist > style.kerb_width_m + style.sidewalk_width_m
+    return zone
+
+
+def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: float,
+                     resolution_m: float, style: SceneAppearance,
+                     scene_seed: int) -> GroundTexture:
+    """Rasterise the map around a point into a ground texture.
+
+    Args:
+        vector_map: the map, ``map`` frame.
+        center_xy: (2,) map x, y the texture is centred on (the ego), metres.
+        half_size_m: half the side of the square texture, metres.
+        resolution_m: metres per texture pixel.
+        style: scene materials.
+        scene_seed: seed of the world-anchored noise and dash patterns.
+
+    Returns:
+        A :class:`GroundTexture` of about ``2 * half_size_m / resolution_m`` pixels a side.
+
+    Raises:
+        ValueError: when the size or resolution is not positive.
+    """
+    if resolution_m <= 0 or half_size_m <= 0:
+        raise ValueError(f'invalid texture size {half_size_m} m / resolution {resolution_m} m')
+    center = np.asarray(center_xy, dtype=np.float64)[:2]
+    origin_px = (int(np.floor((center[0] - half_size_m) / resolution_m)),
+                 int(np.floor((center[1] - half_size_m) / resolution_m)))
+    side = int(np.ceil(2.0 * half_size_m / resolution_m)) + 1
+    shape = (side, side)
+    origin = np.array(origin_px, dtype=np.float64) * resolution_m
+    texture = GroundTexture(np.empty(0), origin, resolution_m)
+
+    zone = _zones(vector_map, texture, style, shape)
+    lut = np.zeros((1, 256, 3), dtype=np.uint8)
+    lut[0, :4] = np.stack([style.asphalt_rgb, style.kerb_rgb, style.sidewalk_rgb,
+                           style.verge_rgb]).round()
+    image = cv2.LUT(cv2.cvtColor(zone, cv2.COLOR_GRAY2RGB), lut)  # (rows, cols, 3) uint8 materials
+
+    # Smooth fields at 1/4 resolution (their features are >= 2 m = 40 px), upsampled.
+    low_shape = ((side + _LOW - 1) // _LOW, (side + _LOW - 1) // _LOW)
+    low_res = resolution_m * _LOW
+    coarse = world_noise(origin, low_shape, low_res, 8.0, scene_seed + 1)
+    medium = world_noise(origin, low_shape, low_res, 2.0, scene_seed + 2)
+    patches = world_noise(origin, low_shape, low_res, 4.0, scene_seed + 3)
+    road_low = cv2.resize(zone, low_shape[::-1], interpolation=cv2.INTER_NEAREST) == 0
+    shade = 1.0 + style.asphalt_variation * (coarse + 0.5 * medium)
+    shade += style.patch_amount * np.clip((patches - 0.55) * 5.0, 0.0, 1.0) * road_low
+    if style.shadow_strength > 0:
+        shadow_noise = world_noise(origin, low_shape, low_res, 6.0, scene_seed + 4)
+        threshold = 1.0 - 2.0 * style.shadow_coverage
+        shade *= 1.0 - style.shadow_strength * np.clip((shadow_noise - threshold) * 6.0, 0, 1)
+    medium_full = cv2.resize(medium, (side, side), interpolation=cv2.INTER_LINEAR)
+    grain = _grain(origin_px, shape, scene_seed)
+
+    alpha = np.zeros(shape, dtype=np.uint8)
+    colour = np.zeros(shape + (3,), dtype=np.uint8)
+    _draw_dividers(vector_map, texture, style, scene_seed, alpha, colour)
+    _draw_crossings(vector_map, texture, style, alpha, colour)
+    painted = np.flatnonzero(alpha)  # paint covers a few percent of the texture: blend there
+    if len(painted):
+        # Paint wear: blotchy loss of paint, worse where the medium noise is high.
+        wear = 1.0 - style.paint_wear * (0.6 + 0.6 * medium_full.ravel()[painted]
+                                         + 0.3 * grain.ravel()[painted])
+        a = (alpha.ravel()[painted] * (1.0 / 255.0) * np.clip(wear, 0.1, 1.0))[:, None]
+        flat, paint = image.reshape(-1, 3), colour.reshape(-1, 3)
+        under = flat[painted].astype(np.float32)
+        flat[painted] = np.round(under + a * (paint[painted] - under)).astype(np.uint8)
+
+    shade_full = cv2.resize(shade, (side, side), interpolation=cv2.INTER_LINEAR)
+    shade_full += style.grain * grain
+    image = cv2.multiply(image, cv2.cvtColor(shade_full, cv2.COLOR_GRAY2RGB), dtype=cv2.CV_8U)
+    return GroundTexture(image, origin, resolution_m)
