@@ -187,6 +187,8 @@ def iter_serialized(bag: str | Path,
     try:
         wanted = None if topics is None else set(topics)
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not conns:
+            return  # rosbags reads every connection when given none
         try:
             for conn, log_time, raw in reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
@@ -330,7 +332,8 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     every camera has one and they span at most ``slop_s`` (the node's rule, spec/ROS.md
     section 3); its images are then consumed. Each set is matched to the ground truth whose
     stamp lies in ``[earliest - gt_window_s, latest]`` (nuScenes: the LIDAR_TOP sample time
-    7-49 ms before the images), closest first.
+    7-49 ms before the images), closest first; each ground truth goes to one set only, the first
+    in time (with 12 Hz sweeps the next set is also within the window).
 
     Args:
         bag: bag directory.
@@ -353,6 +356,7 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     slop_ns, window_ns = int(slop_s * 1e9), int(gt_window_s * 1e9)
 
     latest: dict[str, tuple[int, Any]] = {}
+    claimed: set[int] = set()
     for m in iter_messages(bag, image_topics):
         latest[_camera_of(m.topic)] = (_stamp_ns(m.msg), m.msg)
         if len(latest) < len(wanted):
@@ -364,8 +368,10 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
         matched = None
         if len(gt_stamps):
             near = gt_stamps[(gt_stamps >= stamp - window_ns) & (gt_stamps <= max(stamps))]
-            if len(near):
-                matched = int(near[np.argmin(np.abs(near - stamp))])
+            near = [int(g) for g in near if int(g) not in claimed]
+            if near:
+                matched = min(near, key=lambda g: abs(g - stamp))
+                claimed.add(matched)
         stamp = matched if matched is not None else stamp
         pose = None
         if len(pose_stamps):
