@@ -168,9 +168,13 @@ class _SceneWriter:
         self.num_images = 0
 
     def sample_data(self, scene: str, logfile: str, sample_token: str, pose_index: int,
-                    channel: str, stamp_us: int, key_frame: bool) -> dict:
-        """Write one image (or empty LIDAR_TOP file) and its ego pose; returns its record."""
+                    channel: str, stamp_us: int, sweep: int) -> dict:
+        """Write one image (or empty LIDAR_TOP file) and its ego pose; returns its record.
+
+        ``sweep`` is 0 for the keyframe, n >= 1 for the n-th sweep after it.
+        """
         j = self.channels.index(channel)
+        key_frame = sweep == 0
         is_lidar = channel == LIDAR_CHANNEL
         pose = (self.world.poses[pose_index].map_from_base if is_lidar
                 else interpolate_pose(self.world.poses, stamp_us * 1000))
@@ -182,7 +186,7 @@ class _SceneWriter:
             (self.root / filename).write_bytes(b'')
         else:
             cam = self.world.rig.cameras[j]
-            rgb = self.render(pose, cam, self.seed * 1_000_003 + stamp_us)
+            rgb = self.render(pose, cam, self.seed * 1_000_003 + pose_index * 64 + sweep)
             (self.root / filename).write_bytes(
                 _encode_jpeg(rgb, self.jpeg_quality, f'{scene} {channel} {stamp_us}'))
             height, width = rgb.shape[:2]
@@ -211,7 +215,7 @@ class _SceneWriter:
             for ch in self.channels:
                 offset = CAMERA_OFFSETS_US.get(ch, 0) if ch != LIDAR_CHANNEL else 0
                 chain[ch].append(self.sample_data(name, log['logfile'], tokens[k], i, ch,
-                                                  stamps_us[i] + offset, True))
+                                                  stamps_us[i] + offset, 0))
                 if ch == LIDAR_CHANNEL or k + 1 == len(tokens):
                     continue
                 # Sweeps: evenly spaced camera images until the next keyframe (nuScenes: 12 Hz
@@ -220,7 +224,7 @@ class _SceneWriter:
                 for n in range(1, sweeps_per_sample + 1):
                     chain[ch].append(self.sample_data(
                         name, log['logfile'], tokens[k], i, ch,
-                        stamps_us[i] + int(round(n * step)) + offset, False))
+                        stamps_us[i] + int(round(n * step)) + offset, n))
             if progress is not None:
                 progress(1)
         for records in chain.values():
@@ -252,8 +256,9 @@ def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
         sweeps_per_sample: non-keyframe camera images (``sweeps/CAM_*``) between consecutive
             keyframes, evenly spaced (real nuScenes: about 5).
         jpeg_quality: fixed JPEG quality, so output is reproducible.
-        seed: base seed; every camera image at ``t`` microseconds is rendered with
-            ``seed * 1000003 + t`` (one lighting per instant).
+        seed: base seed; the images of pose ``i`` (sweep ``n`` after it, 0 for the keyframe)
+            are rendered with ``seed * 1000003 + 64 * i + n``, the same for every camera (so
+            one set shares its lighting).
         progress: optional callback called with 1 after each sample.
 
     Returns:
@@ -270,8 +275,8 @@ def write_nuscenes(world: World, dataroot: str | Path, render: RenderFn, *,
                           f'microsecond stamps, got {stamps_us[:5]}...')
     if not 1 <= num_scenes <= len(world.poses):
         raise ConfigError(f'num_scenes={num_scenes} must be in [1, {len(world.poses)}]')
-    if sweeps_per_sample < 0:
-        raise ConfigError(f'sweeps_per_sample={sweeps_per_sample} must be >= 0')
+    if not 0 <= sweeps_per_sample < 64:
+        raise ConfigError(f'sweeps_per_sample={sweeps_per_sample} must be in [0, 63]')
     root = Path(dataroot)
     (root / version).mkdir(parents=True, exist_ok=True)
     write_map_expansion(world.vector_map, root, location)
