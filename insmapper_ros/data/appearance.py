@@ -132,7 +132,7 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         white_rgb=_jitter(rng, np.full(3, rng.uniform(205.0, 245.0)), 0.03),
         yellow_rgb=_jitter(rng, np.array([225.0, rng.uniform(160.0, 195.0), 45.0]), 0.06),
         paint_width_m=rng.uniform(0.11, 0.2),
-        paint_wear=rng.uniform(0.0, 0.6),
+        paint_wear=rng.uniform(0.0, 0.5),
         double_gap_m=rng.uniform(0.1, 0.2),
         zebra_bar_m=rng.uniform(0.4, 0.6),
         zebra_gap_m=rng.uniform(0.4, 0.8),
@@ -141,7 +141,7 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         sky_zenith_rgb=_jitter(rng, np.array([95.0, 140.0, 205.0]), 0.15),
         sky_horizon_rgb=_jitter(rng, np.array([200.0, 210.0, 220.0]), 0.08),
         skyline_rgb=_jitter(rng, np.array([95.0, 100.0, 95.0]), 0.3),
-        skyline_height=rng.uniform(0.02, 0.25),
+        skyline_height=rng.uniform(0.02, 0.15),
     )
 
 

@@ -9,9 +9,9 @@ Method:
     The ground is a plane per camera, so the image -> ground mapping is a homography and the
     texture lookup is one ``cv2.warpPerspective`` per mip level (no per-pixel ray arrays to
     build). A 2x pyramid of the texture is blended per pixel by the ground footprint of the pixel
-    (level of detail from the geometric mean of the along- and across-ray footprints), which
-    stops far paint from aliasing into sparkle. Ground beyond ``max_distance_m`` fades into the
-    horizon haze.
+    (level of detail weighted towards the across-ray footprint, see ``_ANISOTROPY``), which
+    stops far texture from aliasing into sparkle while lane paint stays sharp. Ground beyond
+    ``max_distance_m`` fades into the horizon haze.
 
 Approximations (documented deviations from a full ray caster):
     - Flat ground is the plane z = 0 of the ``map`` frame. With a ``ground_height`` function the
@@ -49,6 +49,8 @@ from insmapper_ros.vector_map import VectorMap
 GroundHeight = Callable[[np.ndarray], np.ndarray]
 
 _PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground plane
+_REUSE_MARGIN_M = 4.0  # how far the ego may move before the ground texture is redrawn
+_ANISOTROPY = 0.25  # weight of the along-ray footprint in the level of detail (see _ground)
 _VIGNETTE = 0.25  # brightness lost at the image corners
 _NOISE_SCALE = 32.0  # int8 sensor-noise tile holds N(0, 1) * this
 _NOISE_MARGIN = 64  # extra tile pixels for a random offset per camera and frame
@@ -63,7 +65,7 @@ class _CameraRays:
         ray_a: (W,) float32 optical ray x / z per pixel column, ``(u - cx) / fx``.
         ray_b: (H,) float32 optical ray y / z per pixel row, ``(v - cy) / fy``.
         ray_norm: (H, W) float32 length of the optical ray ``(a, b, 1)``.
-        log_norm: (H, W) float32 ``1.5 * log2(ray_norm)`` (level-of-detail term).
+        log_norm: (H, W) float32 ``(1 + _ANISOTROPY) * log2(ray_norm)`` (level-of-detail term).
         vignette: (H, W, 3) uint8 lens fall-off, 255 at the principal point.
         focal_px: mean focal length in pixels.
     """
@@ -88,7 +90,8 @@ def _camera_rays(camera: CameraModel) -> _CameraRays:
     dv = (np.arange(camera.height, dtype=np.float32) - cy)[:, None]
     radius2 = (du ** 2 + dv ** 2) / (0.25 * (camera.width ** 2 + camera.height ** 2))
     fall_off = np.clip(255.0 * (1.0 - _VIGNETTE * radius2), 0, 255).astype(np.uint8)
-    return _CameraRays(camera, a, b, norm, (1.5 * np.log2(norm)).astype(np.float32),
+    log_norm = ((1.0 + _ANISOTROPY) * np.log2(norm)).astype(np.float32)
+    return _CameraRays(camera, a, b, norm, log_norm,
                        cv2.cvtColor(fall_off, cv2.COLOR_GRAY2RGB), float(0.5 * (fx + fy)))
 
 
@@ -132,6 +135,27 @@ def _fit_plane(ground_height: GroundHeight, ego_xy: np.ndarray, origin: np.ndarr
             break  # the camera would be under the fitted plane: keep the previous one
         plane = candidate
     return plane
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """What one map, scene seed and ego neighbourhood share across cameras and frames."""
+
+    vector_map: VectorMap
+    scene_seed: int
+    center_xy: np.ndarray
+    style: SceneAppearance
+    skyline: Skyline
+    texture: GroundTexture
+    pyramid: tuple[np.ndarray, ...]
+
+
+def _check_pose(map_from_base: np.ndarray) -> np.ndarray:
+    """Validate an ego pose; raises :class:`InputError` naming it."""
+    pose = np.asarray(map_from_base, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise InputError(f'map_from_base must be a finite 4x4 matrix, got {pose.tolist()}')
+    return pose
 
 
 class Renderer:
@@ -178,6 +202,7 @@ class Renderer:
                       max(c.width for c in rig.cameras) + _NOISE_MARGIN, 3)
         noise = np.random.default_rng(0).standard_normal(tile_shape, dtype=np.float32)
         self._noise = np.clip(noise * _NOISE_SCALE, -127, 127).astype(np.int8)
+        self._cache: _Scene | None = None
 
     def render(self, vector_map: VectorMap, map_from_base: np.ndarray, seed: int,
                ground_height: GroundHeight | None = None,
@@ -199,23 +224,82 @@ class Renderer:
         Raises:
             InputError: when ``map_from_base`` is not a finite 4x4 matrix.
         """
-        pose = np.asarray(map_from_base, dtype=np.float64)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise InputError(f'map_from_base must be a finite 4x4 matrix, got {pose.tolist()}')
-        scene_seed = seed if scene_seed is None else scene_seed
+        pose = _check_pose(map_from_base)
+        scene = self._scene(vector_map, pose, seed if scene_seed is None else scene_seed)
+        frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
+        lighting = sample_frame_lighting(frame_rng)
+        return [self._render_camera(rays, pose, scene, lighting, frame_rng, ground_height)
+                for rays in self._rays]
+
+    def render_camera(self, vector_map: VectorMap, map_from_base: np.ndarray, camera: str,
+                      seed: int, ground_height: GroundHeight | None = None,
+                      scene_seed: int | None = None) -> np.ndarray:
+        """Render one camera of the rig (e.g. at its own timestamp's pose).
+
+        Arguments as :meth:`render`, plus ``camera``, the rig camera's name. The lighting comes
+        from ``seed`` alone, so two cameras rendered with the same seed share a frame's light.
+
+        Returns:
+            (H, W, 3) uint8 RGB at the camera's size.
+
+        Raises:
+            CalibrationError: when the rig has no camera of that name.
+            InputError: when ``map_from_base`` is not a finite 4x4 matrix.
+        """
+        index = self.rig.camera_names.index(self.rig.camera(camera).name)
+        pose = _check_pose(map_from_base)
+        scene = self._scene(vector_map, pose, seed if scene_seed is None else scene_seed)
+        frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
+        lighting = sample_frame_lighting(frame_rng)
+        return self._render_camera(self._rays[index], pose, scene, lighting, frame_rng,
+                                   ground_height)
+
+    def render_fn(self, vector_map: VectorMap, scene_seed: int,
+                  ground_height: GroundHeight | None = None
+                  ) -> Callable[[np.ndarray, CameraModel, int], np.ndarray]:
+        """A ``(map_from_base, camera, seed) -> image`` function over one map and scene.
+
+        The shape the nuScenes writer takes (:data:`insmapper_ros.data.nuscenes_writer.RenderFn`).
+
+        Raises (from the returned function):
+            CalibrationError: for a camera whose name, size or intrinsics differ from the rig's.
+        """
+        def render_one(map_from_base: np.ndarray, camera: CameraModel, seed: int) -> np.ndarray:
+            own = self.rig.camera(camera.name)
+            if (own.width, own.height) != (camera.width, camera.height) or not np.allclose(
+                    own.intrinsics, camera.intrinsics):
+                raise CalibrationError(f'camera {camera.name!r} differs from the renderer rig '
+                                       f'{self.rig.name!r} (size or intrinsics)')
+            return self.render_camera(vector_map, map_from_base, camera.name, seed,
+                                      ground_height, scene_seed)
+        return render_one
+
+    def _scene(self, vector_map: VectorMap, pose: np.ndarray, scene_seed: int) -> _Scene:
+        """Scene appearance and ground texture around the ego, reused while the ego stays near.
+
+        The texture covers ``max_distance_m + _REUSE_MARGIN_M`` around the point it was drawn
+        for, so it serves any ego position within the margin of it; since it is anchored to the
+        world (texture grid, pyramid and noise), a reused texture gives the same pixels as a
+        fresh one up to the blurred far edge, which lies in the haze.
+        """
+        ego_xy = pose[:2, 3]
+        cached = self._cache
+        if (cached is not None and cached.vector_map is vector_map
+                and cached.scene_seed == scene_seed
+                and np.max(np.abs(ego_xy - cached.center_xy)) <= _REUSE_MARGIN_M):
+            return cached
         scene_rng = np.random.default_rng(np.random.SeedSequence([scene_seed % 2 ** 32, 1]))
         style = sample_scene_appearance(scene_rng)
         skyline = sample_skyline(scene_rng, style)
-        frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
-        lighting = sample_frame_lighting(frame_rng)
-
-        texture = rasterise_ground(vector_map, pose[:2, 3], self.max_distance_m,
-                                   self.texture_resolution_m, style, scene_seed)
+        texture = rasterise_ground(vector_map, ego_xy, self.max_distance_m + _REUSE_MARGIN_M,
+                                   self.texture_resolution_m, style, scene_seed,
+                                   align_px=2 ** (self.mip_levels - 1))
         pyramid = [texture.image]
         for _ in range(self.mip_levels - 1):
             pyramid.append(cv2.pyrDown(pyramid[-1]))
-        return [self._render_camera(rays, pose, texture, pyramid, style, skyline, lighting,
-                                    frame_rng, ground_height) for rays in self._rays]
+        self._cache = _Scene(vector_map, scene_seed, ego_xy.copy(), style, skyline, texture,
+                             tuple(pyramid))
+        return self._cache
 
     def render_world_frame(self, world: World, pose_index: int, seed: int) -> list[np.ndarray]:
         """Render the rig at one pose of a world.
@@ -245,10 +329,8 @@ class Renderer:
         return self.render(world.vector_map, world.poses[pose_index].map_from_base, frame_seed,
                            world.ground_height, scene_seed=seed)
 
-    def _render_camera(self, rays: _CameraRays, map_from_base: np.ndarray,
-                       texture: GroundTexture, pyramid: list[np.ndarray],
-                       style: SceneAppearance, skyline: Skyline, lighting: FrameLighting,
-                       rng: np.random.Generator,
+    def _render_camera(self, rays: _CameraRays, map_from_base: np.ndarray, scene: _Scene,
+                       lighting: FrameLighting, rng: np.random.Generator,
                        ground_height: GroundHeight | None) -> np.ndarray:
         """Ground, sky and photometric effects of one camera -> (H, W, 3) uint8 RGB."""
         cam = rays.camera
@@ -279,7 +361,7 @@ class Renderer:
             if len(ground_rows):
                 r0, r1 = int(ground_rows[0]), int(ground_rows[-1]) + 1
                 image[r0:r1] = self._ground(rays, rot, origin, plane.normal, height,
-                                            down[r0:r1], r0, texture, pyramid)
+                                            down[r0:r1], r0, scene.texture, scene.pyramid)
         else:
             fog = np.ones(w.shape, dtype=np.float32)  # under the ground plane: sky only
         sky_rows = np.flatnonzero((fog > 0.0).any(axis=1))
@@ -289,8 +371,8 @@ class Renderer:
             r = rot.astype(np.float32)
             dir_x = r[0, 0] * a + r[0, 1] * b + r[0, 2]
             dir_y = r[1, 0] * a + r[1, 1] * b + r[1, 2]
-            sky = render_sky(dir_x, dir_y, w[r0:r1] / rays.ray_norm[r0:r1], style, skyline,
-                             -abs(height) / self.max_distance_m)
+            sky = render_sky(dir_x, dir_y, w[r0:r1] / rays.ray_norm[r0:r1], scene.style,
+                             scene.skyline, -abs(height) / self.max_distance_m)
             sky = np.clip(sky, 0, 255).astype(np.uint8)
             # Far ground fades into whatever lies behind it (haze or skyline).
             haze = fog[r0:r1].astype(np.float32)
@@ -299,7 +381,7 @@ class Renderer:
 
     def _ground(self, rays: _CameraRays, rot: np.ndarray, origin: np.ndarray,
                 normal: np.ndarray, height: float, down: np.ndarray, row0: int,
-                texture: GroundTexture, pyramid: list[np.ndarray]) -> np.ndarray:
+                texture: GroundTexture, pyramid: tuple[np.ndarray, ...]) -> np.ndarray:
         """Texture on the ground plane for image rows ``row0 .. row0 + h``.
 
         Args:
@@ -326,11 +408,14 @@ class Renderer:
         shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, row0], [0.0, 0.0, 1.0]])
         tex_from_pixel = (texture.texture_from_map @ ground_from_ray
                           @ np.linalg.inv(cam.intrinsics) @ shift)
-        # Level of detail: log2 of the pixel footprint over the texel size, with the footprint
-        # the geometric mean of across-ray (r / f) and along-ray (r / (f cos i)) extents:
-        # r / (f sqrt(cos i)) = height |d|^1.5 / (f (-n . d)^1.5).
+        # Level of detail: log2 of the pixel footprint over the texel size. The footprint is
+        # r / f across the ray and r / (f cos i) along it; isotropic mip levels cannot match
+        # both, so use across^(1 - a) * along^a = r / (f cos^a i)
+        # = height |d|^(1 + a) / (f (-n . d)^(1 + a)) with a = _ANISOTROPY: lane paint (thin
+        # across the ray) stays sharp, and stripes across the ray alias only mildly.
         lod = (np.float32(np.log2(height / (rays.focal_px * texture.resolution_m)))
-               + rays.log_norm[row0:row0 + rows] - np.float32(1.5) * np.log2(down))
+               + rays.log_norm[row0:row0 + rows]
+               - np.float32(1.0 + _ANISOTROPY) * np.log2(down))
         ground = None
         for level, tex in enumerate(pyramid):
             weight = np.clip(lod - (level - 1), 0.0, 1.0) if level else None

@@ -230,8 +230,8 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
 
 
 def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: float,
-                     resolution_m: float, style: SceneAppearance,
-                     scene_seed: int) -> GroundTexture:
+                     resolution_m: float, style: SceneAppearance, scene_seed: int,
+                     align_px: int = 8) -> GroundTexture:
     """Rasterise the map around a point into a ground texture.
 
     Args:
@@ -241,6 +241,9 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
         resolution_m: metres per texture pixel.
         style: scene materials.
         scene_seed: seed of the world-anchored noise and dash patterns.
+        align_px: the origin is a multiple of this many pixels (a multiple of 4), so that
+            textures drawn around different points agree pixel for pixel, including after
+            ``align_px``-fold downsampling (the renderer's mip pyramid).
 
     Returns:
         A :class:`GroundTexture` of about ``2 * half_size_m / resolution_m`` pixels a side.
@@ -250,10 +253,12 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
     """
     if resolution_m <= 0 or half_size_m <= 0:
         raise ValueError(f'invalid texture size {half_size_m} m / resolution {resolution_m} m')
+    if align_px < 1 or align_px % _LOW and _LOW % align_px:
+        raise ValueError(f'align_px must divide or be a multiple of {_LOW}, got {align_px}')
     center = np.asarray(center_xy, dtype=np.float64)[:2]
-    origin_px = (int(np.floor((center[0] - half_size_m) / resolution_m)),
-                 int(np.floor((center[1] - half_size_m) / resolution_m)))
-    side = int(np.ceil(2.0 * half_size_m / resolution_m)) + 1
+    origin_px = tuple(int(np.floor((c - half_size_m) / resolution_m / align_px)) * align_px
+                      for c in center)
+    side = int(np.ceil((2.0 * half_size_m / resolution_m + align_px) / align_px)) * align_px + 1
     shape = (side, side)
     origin = np.array(origin_px, dtype=np.float64) * resolution_m
     texture = GroundTexture(np.empty(0), origin, resolution_m)
@@ -289,7 +294,7 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
         # Paint wear: blotchy loss of paint, worse where the medium noise is high.
         wear = 1.0 - style.paint_wear * (0.6 + 0.6 * medium_full.ravel()[painted]
                                          + 0.3 * grain.ravel()[painted])
-        a = (alpha.ravel()[painted] * (1.0 / 255.0) * np.clip(wear, 0.1, 1.0))[:, None]
+        a = (alpha.ravel()[painted] * (1.0 / 255.0) * np.clip(wear, 0.25, 1.0))[:, None]
         flat, paint = image.reshape(-1, 3), colour.reshape(-1, 3)
         under = flat[painted].astype(np.float32)
         flat[painted] = np.round(under + a * (paint[painted] - under)).astype(np.uint8)
