@@ -169,3 +169,16 @@ def test_matches_an_unpruned_reference_on_random_frames():
     thresholds = (0.5, 1.0, 1.5)
     np.testing.assert_allclose(evaluate(frames, thresholds=thresholds).ap,
                                _naive_ap(frames, thresholds), atol=1e-12)
+
+
+def test_equals_the_maptr_reimplementation_of_the_benchmark():
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / 'benchmarks' / 'eval_speed.py'
+    spec = importlib.util.spec_from_file_location('eval_speed', script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    frames = bench.make_frames(15, seed=7)
+    np.testing.assert_allclose(evaluate(frames, thresholds=bench.THRESHOLDS).ap,
+                               bench.maptr_evaluate(frames), atol=1e-6)
