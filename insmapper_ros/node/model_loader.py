@@ -55,14 +55,16 @@ class LoadedMapper:
     load_s: float
 
 
-def _resolve_device(device: str) -> str:
-    import torch
+def bundled_checkpoint(preset: str) -> Path | None:
+    """The checkpoint shipped in ``insmapper_ros/checkpoints/``, or None when none is bundled.
 
-    if device == 'auto':
-        return 'cuda' if torch.cuda.is_available() else 'cpu'
-    if device == 'cuda' and not torch.cuda.is_available():
-        raise NodeStartError("model.device is 'cuda' but CUDA is not available")
-    return device
+    With several, the one whose file name contains ``preset`` is taken; ties go to the first in
+    name order.
+    """
+    folder = Path(__file__).resolve().parents[1] / 'checkpoints'
+    files = sorted(folder.glob('*.safetensors')) if folder.is_dir() else []
+    matching = [f for f in files if preset in f.name]
+    return (matching or files or [None])[0]
 
 
 def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> LoadedMapper:
@@ -79,26 +81,24 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> Lo
     """
     start = time.monotonic()
     try:
-        from insmapper_ros.model import mapper as mapper_module
         from insmapper_ros.model.config import load_config
         from insmapper_ros.model.config import preset as preset_config
+        from insmapper_ros.model.mapper import Mapper
 
-        resolved = _resolve_device(device)
-        path = checkpoint or mapper_module.bundled_checkpoint()
-        if path:
-            if not Path(path).is_file():
+        path = Path(checkpoint) if checkpoint else bundled_checkpoint(preset)
+        if path is not None:
+            if not path.is_file():
                 raise NodeStartError(f'model.checkpoint {str(path)!r} does not exist')
-            mapper = mapper_module.Mapper.from_checkpoint(path, resolved, precision)
+            mapper = Mapper.from_checkpoint(path, device, precision)
             description = f'checkpoint {path}'
         else:
             is_file = preset.endswith(('.yaml', '.yml'))
             config = load_config(preset) if is_file else preset_config(preset)
-            mapper = mapper_module.Mapper.from_config(config, device=resolved,
-                                                      precision=precision)
+            mapper = Mapper.from_config(config, device=device, precision=precision)
             description = (f'FRESH WEIGHTS ({"config " if is_file else "preset "}{preset}): no '
                            'checkpoint given or bundled, outputs are not meaningful')
     except NodeStartError:
         raise
     except Exception as err:  # noqa: BLE001 - any load failure stops the node with one line
         raise NodeStartError(f'cannot load the model ({type(err).__name__}: {err})') from err
-    return LoadedMapper(mapper, description, resolved, time.monotonic() - start)
+    return LoadedMapper(mapper, description, str(mapper.device), time.monotonic() - start)

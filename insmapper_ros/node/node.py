@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -141,7 +142,9 @@ class InsMapperNode(Node):
                                      self._tf_static_cb, TF_STATIC_QOS)
         self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
             self._process, on_error=self._on_worker_error)
-        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        # Diagnostics run on the steady clock: they must keep reporting when /clock stops.
+        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         log.info(f'waiting for {len(p.cameras)} cameras ({p.image_transport}) on '
                  f'{p.image_topic(p.cameras[0])} ...; calibration from {p.calibration_source}')
 

@@ -1,0 +1,327 @@
+"""Replay a bag over ROS 2 (``insmapper replay BAG``), paced or in lockstep with the node.
+
+The player publishes each message's recorded CDR bytes unchanged (no decode / re-encode) with
+the QoS the bag recorded for its topic (so ``/tf_static`` is reliable + transient local), and
+``/clock`` with the log time before each message, paced by log time divided by ``--rate``.
+
+``--lockstep`` runs the node's synchroniser (:class:`~insmapper_ros.sync.Synchronizer`, same
+cameras and slop) over the image stamps it publishes; after the message that completes a set it
+waits until the node's ``~/map_elements`` output with that set's stamp arrives, so the node
+never drops a set and evaluation is deterministic. Before the first message it publishes
+``/tf_static`` and every camera's first CameraInfo, so the first set never waits on them.
+``--record OUT`` writes the node's outputs to a new MCAP bag (:mod:`.record`).
+
+Exit status: 0, or 1 when the bag cannot be read or, in lockstep, an output never came.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos
+from tqdm import tqdm
+
+from insmapper_ros import topics as names
+from insmapper_ros.bags import bag_topics, iter_serialized
+from insmapper_ros.errors import DataError
+from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
+from insmapper_ros.rig import NUSCENES_CAMERAS
+from insmapper_ros.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
+from msg_conversions.time import stamp_to_ns
+from msg_conversions.types import rclpy_types, rosbags_types
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Replay settings (the command line's options)."""
+
+    bag: Path
+    rate: float = 1.0
+    lockstep: bool = False
+    record: Path | None = None
+    node_name: str = DEFAULT_NODE
+    cameras: tuple[str, ...] | None = None
+    slop_s: float = DEFAULT_SLOP_S
+    output_timeout_s: float = 60.0
+    discovery_timeout_s: float = 20.0
+    linger_s: float = 2.0
+    progress: bool = True
+
+
+@dataclass
+class ReplaySummary:
+    """What a replay did."""
+
+    messages: int = 0
+    sets: int = 0
+    set_stamps_ns: list[int] = field(default_factory=list)
+    outputs: int = 0
+    missing_outputs: int = 0
+    node_dropped: str = 'n/a'
+    recorded: dict[str, int] = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        """Human-readable summary."""
+        out = [f'published {self.messages} messages, {self.sets} synchronised sets',
+               f'outputs received {self.outputs}, missing {self.missing_outputs}, '
+               f'node dropped sets {self.node_dropped}']
+        if self.recorded:
+            out.append(f'recorded {self.recorded}')
+        return out
+
+
+def qos_from_bag(profiles: tuple[Qos, ...]) -> QoSProfile:
+    """The QoS of a bag's recorded offered profile (reliable, depth 10 if none recorded)."""
+    if not profiles:
+        return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    q = profiles[0]
+
+    def policy(enum_type, value, default):
+        # rosbags enums share the rmw values; 0 (system default) and unknowns fall back.
+        number = int(getattr(value, 'value', value))
+        return enum_type(number) if number in (1, 2) else default
+
+    history = policy(HistoryPolicy, q.history, HistoryPolicy.KEEP_LAST)
+    reliability = policy(ReliabilityPolicy, q.reliability, ReliabilityPolicy.RELIABLE)
+    durability = policy(DurabilityPolicy, q.durability, DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=history, depth=max(1, int(q.depth)), reliability=reliability,
+                      durability=durability)
+
+
+def image_cameras(topics: list[str]) -> dict[str, str]:
+    """Image topic -> camera name for ``/cameras/<camera>/image_rect[/compressed]`` topics."""
+    out = {}
+    for topic in topics:
+        parts = topic.split('/')
+        if len(parts) >= 4 and parts[1] == 'cameras' and parts[3] == 'image_rect':
+            out[topic] = parts[2]
+    return out
+
+
+class Player(Node):
+    """Publishers for every topic of a bag plus ``/clock``; collects the node's output stamps.
+
+    Args:
+        config: replay settings.
+        **kwargs: passed to :class:`rclpy.node.Node` (e.g. ``context``).
+    """
+
+    def __init__(self, config: ReplayConfig, **kwargs) -> None:
+        super().__init__('insmapper_replay', **kwargs)
+        self.config = config
+        self.topics = bag_topics(config.bag)
+        types = rclpy_types()
+        self.publishers_by_topic = {
+            topic: self.create_publisher(types.msg(info.msgtype), topic, qos_from_bag(info.qos))
+            for topic, info in self.topics.items()}
+        self.clock_pub = self.create_publisher(types.msg('rosgraph_msgs/msg/Clock'),
+                                               names.CLOCK_TOPIC, 10)
+        self._clock_type = types.msg('rosgraph_msgs/msg/Clock')
+        self._cond = threading.Condition()
+        self.output_stamps: list[int] = []
+        self.last_dropped = 'n/a'
+        self.create_subscription(types.msg('insmapper_msgs/msg/MapElementArray'),
+                                 f'/{config.node_name}/map_elements', self._on_output,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(types.msg('diagnostic_msgs/msg/DiagnosticArray'),
+                                 '/diagnostics', self._on_diagnostics, 10)
+
+    def _on_output(self, msg) -> None:
+        with self._cond:
+            self.output_stamps.append(stamp_to_ns(msg.header.stamp))
+            self._cond.notify_all()
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == 'sets_dropped' and status.name.startswith(self.config.node_name):
+                    self.last_dropped = kv.value
+
+    def wait_output(self, stamp_ns: int, timeout_s: float) -> bool:
+        """Block until an output stamped ``stamp_ns`` has arrived; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: stamp_ns in self.output_stamps, timeout_s)
+
+    def publish_clock(self, stamp_ns: int) -> None:
+        """Publish ``/clock`` = ``stamp_ns``."""
+        clock = self._clock_type()
+        clock.clock.sec, clock.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self.clock_pub.publish(clock)
+
+    def wait_discovery(self, topics: list[str], timeout_s: float) -> list[str]:
+        """Wait until each topic has a subscriber; return the topics that still have none."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            waiting = [t for t in topics
+                       if self.publishers_by_topic[t].get_subscription_count() == 0]
+            if not waiting or time.monotonic() > deadline:
+                return waiting
+            time.sleep(0.05)
+
+
+def _prime(player: Player, log: Callable[[str], None]) -> None:
+    """Publish /tf_static and each camera's first CameraInfo ahead of the stream (lockstep)."""
+    wanted = [t for t in player.topics
+              if t == names.TF_STATIC_TOPIC or t.endswith('/camera_info')]
+    seen: set[str] = set()
+    for topic, _, log_time, raw in iter_serialized(player.config.bag, wanted):
+        if topic in seen and topic != names.TF_STATIC_TOPIC:
+            continue
+        seen.add(topic)
+        player.publish_clock(log_time)
+        player.publishers_by_topic[topic].publish(raw)
+        if len(seen) == len(wanted):
+            break
+    log(f'primed {sorted(seen)}')
+    time.sleep(0.5)  # let the node take them before the first image
+
+
+def run_replay(config: ReplayConfig, context=None,
+               log: Callable[[str], None] = print) -> ReplaySummary:
+    """Replay ``config.bag``; see the module docstring.
+
+    Args:
+        config: replay settings.
+        context: rclpy context (initialised by the caller).
+        log: where progress lines go.
+
+    Raises:
+        DataError: when the bag cannot be read or has no camera the lockstep can follow.
+    """
+    player = Player(config, context=context)
+    recorder = (Recorder(config.record, output_topics(config.node_name), use_sim_time=True,
+                         context=context) if config.record is not None else None)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(player)
+    if recorder is not None:
+        executor.add_node(recorder)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    summary = ReplaySummary()
+    try:
+        _run(player, config, summary, log)
+        if not config.lockstep:
+            time.sleep(config.linger_s)  # outputs of the last sets
+    finally:
+        summary.outputs = len(player.output_stamps)
+        summary.node_dropped = player.last_dropped
+        if recorder is not None:
+            time.sleep(0.2)
+            recorder.close()
+            summary.recorded = dict(recorder.counts)
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(2.0)
+        player.destroy_node()
+        if recorder is not None:
+            recorder.destroy_node()
+    return summary
+
+
+def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
+         log: Callable[[str], None]) -> None:
+    cams_by_topic = image_cameras(list(player.topics))
+    present = set(cams_by_topic.values())
+    cameras = config.cameras or tuple(
+        [c for c in NUSCENES_CAMERAS if c in present]
+        + sorted(present - set(NUSCENES_CAMERAS)))
+    if config.lockstep and (not cameras or not set(cameras) <= present):
+        raise DataError(f'bag {str(config.bag)!r} has image topics for {sorted(present)}, '
+                        f'lockstep needs {list(cameras)}')
+    sync = Synchronizer(SyncConfig(tuple(cameras), config.slop_s)) if cameras else None
+    typestore = rosbags_types().typestore
+    missing = player.wait_discovery(list(cams_by_topic), config.discovery_timeout_s)
+    if missing:
+        log(f'warning: no subscriber on {missing} after {config.discovery_timeout_s} s')
+    if config.lockstep:
+        deadline = time.monotonic() + config.discovery_timeout_s
+        topic = f'/{config.node_name}/map_elements'
+        while player.count_publishers(topic) == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        _prime(player, log)
+    total = sum(info.count for info in player.topics.values())
+    bar = tqdm(total=total, unit='msg', disable=not config.progress, file=sys.stderr)
+    start_wall, first_log = time.monotonic(), None
+    for topic, msgtype, log_time, raw in iter_serialized(config.bag):
+        if first_log is None:
+            first_log = log_time
+        if config.rate > 0:
+            delay = start_wall + (log_time - first_log) / 1e9 / config.rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        player.publish_clock(log_time)
+        player.publishers_by_topic[topic].publish(raw)
+        summary.messages += 1
+        bar.update(1)
+        camera = cams_by_topic.get(topic)
+        if sync is None or camera not in sync.cameras:
+            continue
+        stamp = stamp_to_ns(typestore.deserialize_cdr(raw, msgtype).header.stamp)
+        synced = sync.add(camera, stamp, None, time.monotonic_ns())
+        if synced is None:
+            continue
+        summary.sets += 1
+        summary.set_stamps_ns.append(synced.stamp_ns)
+        if config.lockstep:
+            start_wait = time.monotonic()
+            if player.wait_output(synced.stamp_ns, config.output_timeout_s):
+                # Keep the bag's pacing from racing ahead after a slow inference.
+                start_wall += time.monotonic() - start_wait
+            else:
+                summary.missing_outputs += 1
+                log(f'warning: no output for set {synced.stamp_ns} within '
+                    f'{config.output_timeout_s} s')
+    bar.close()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='insmapper replay', description=__doc__.splitlines()[0])
+    parser.add_argument('bag', type=Path, help='rosbag2 directory (MCAP)')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='speed factor on log time; 0 = as fast as possible')
+    parser.add_argument('--lockstep', action='store_true',
+                        help="wait for the node's output after each synchronised set")
+    parser.add_argument('--record', type=Path, help="record the node's outputs to this new bag")
+    parser.add_argument('--node-name', default=DEFAULT_NODE)
+    parser.add_argument('--cameras', nargs='+', help='cameras of a set (default: from the bag)')
+    parser.add_argument('--slop-s', type=float, default=DEFAULT_SLOP_S)
+    parser.add_argument('--timeout-s', type=float, default=60.0,
+                        help='lockstep: longest wait for one output')
+    parser.add_argument('--no-progress', action='store_true')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``insmapper replay``; returns the exit status."""
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    config = ReplayConfig(bag=args.bag, rate=args.rate, lockstep=args.lockstep,
+                          record=args.record, node_name=args.node_name,
+                          cameras=tuple(args.cameras) if args.cameras else None,
+                          slop_s=args.slop_s, output_timeout_s=args.timeout_s,
+                          progress=not args.no_progress)
+    rclpy.init(args=['insmapper_replay'])
+    try:
+        summary = run_replay(config)
+    except DataError as err:
+        print(f'insmapper replay: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        rclpy.try_shutdown()
+    for line in summary.lines():
+        print(line)
+    return 1 if config.lockstep and summary.missing_outputs else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Real processes over DDS: insmapper_node + lockstep replay of a bag + recorder.
+
+The node runs a tiny fresh-weights model (tests/node/tiny_model.yaml) on the CPU.
+"""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
+pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
+
+from insmapper_ros.bags import iter_messages  # noqa: E402
+from msg_conversions.map_elements import msg_to_elements  # noqa: E402
+from msg_conversions.time import stamp_to_ns  # noqa: E402
+from tests.node.bagmaker import CAMS, frame_stamps, make_bag  # noqa: E402
+
+pytestmark = pytest.mark.timeout(240)
+
+TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
+FRAMES = 5
+
+
+@pytest.fixture
+def ros_env():
+    return dict(os.environ, ROS_DOMAIN_ID=str(random.randint(1, 99)),
+                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', OMP_NUM_THREADS='1',
+                PYTHONUNBUFFERED='1')
+
+
+def write_params(path: Path, **overrides) -> Path:
+    params = {'cameras': list(CAMS), 'model.preset': str(TINY_MODEL), 'model.device': 'cpu',
+              'output.score_threshold': 0.0, 'output.max_elements': 5,
+              'diagnostics.period_s': 0.3, 'use_sim_time': True, **overrides}
+    lines = ['/**:', '  ros__parameters:']
+    for key, value in params.items():
+        if isinstance(value, bool):
+            text = 'true' if value else 'false'
+        elif isinstance(value, list):
+            text = '[' + ', '.join(value) + ']'
+        elif isinstance(value, str):
+            text = f"'{value}'"
+        else:
+            text = repr(value)
+        lines.append(f'    {key}: {text}')
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+def start_node(env, params_file: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
+         str(params_file)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout_s: float = 30.0) -> tuple[int, str]:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f'process ignored {sig!r}:\n{out}') from None
+    return proc.returncode, out
+
+
+def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
+    bag = make_bag(tmp_path / 'scene', frames=FRAMES)
+    node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
+    out_bag = tmp_path / 'outputs'
+    try:
+        replay = subprocess.run(
+            [sys.executable, '-m', 'insmapper_ros.node.replay', str(bag), '--lockstep',
+             '--rate', '0', '--record', str(out_bag), '--no-progress', '--timeout-s', '60'],
+            env=ros_env, capture_output=True, text=True, timeout=180)
+    finally:
+        code, node_log = stop(node, signal.SIGTERM)
+    assert replay.returncode == 0, replay.stdout + replay.stderr + node_log
+    assert f'{FRAMES} synchronised sets' in replay.stdout
+    assert 'missing 0' in replay.stdout
+    assert code == 0, node_log
+    assert 'FRESH WEIGHTS' in node_log
+
+    elements = [m.msg for m in iter_messages(out_bag, ['/insmapper_node/map_elements'])]
+    markers = [m.msg for m in iter_messages(out_bag, ['/insmapper_node/markers'])]
+    diagnostics = [m.msg for m in iter_messages(out_bag, ['/diagnostics'])]
+    assert [stamp_to_ns(m.header.stamp) for m in elements] == frame_stamps(FRAMES)
+    assert len(markers) == len(elements)
+    for typed, drawn in zip(elements, markers, strict=True):
+        assert typed.header.frame_id == 'base_link'
+        assert typed.processing_time_ms > 0.0
+        assert len(typed.elements) == 5
+        assert drawn.markers[0].action == 3  # DELETEALL
+        strips = drawn.markers[1:]
+        assert len(strips) == len(typed.elements)
+        for element, strip in zip(msg_to_elements(typed), strips, strict=True):
+            assert stamp_to_ns(strip.header.stamp) == stamp_to_ns(typed.header.stamp)
+            assert strip.ns == element.class_name
+            got = np.array([[p.x, p.y] for p in strip.points])
+            np.testing.assert_allclose(got, element.points_m, atol=1e-4)
+    names = {s.name for d in diagnostics for s in d.status}
+    assert {'insmapper_node: synchronisation', 'insmapper_node: inputs',
+            'insmapper_node: inference'} <= names
+    inference = [s for d in diagnostics for s in d.status if s.name.endswith('inference')]
+    values = {kv.key: kv.value for kv in inference[-1].values}
+    assert values['model_device'] == 'cpu'
+    assert 'FRESH WEIGHTS' in values['model']
+
+
+def test_sigint_stops_the_node_cleanly(tmp_path, ros_env):
+    node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
+    deadline = time.monotonic() + 60
+    lines = []
+    while time.monotonic() < deadline:
+        line = node.stdout.readline()
+        lines.append(line)
+        if 'waiting for' in line or not line:
+            break
+    assert any('waiting for' in line for line in lines), ''.join(lines)
+    code, out = stop(node, signal.SIGINT)
+    assert code == 0, out
+    assert 'Traceback' not in out
+
+
+def test_model_that_fails_to_load_stops_with_one_message(tmp_path, ros_env):
+    params = write_params(tmp_path / 'params.yaml', **{'model.checkpoint': '/nonexistent.pt'})
+    node = start_node(ros_env, params)
+    out, _ = node.communicate(timeout=60)
+    assert node.returncode == 1, out
+    assert 'Traceback' not in out
+    fatal = [line for line in out.splitlines() if 'FATAL' in line]
+    assert len(fatal) == 1 and '/nonexistent.pt' in fatal[0], out
+
+
+def test_invalid_parameter_stops_with_reason(tmp_path, ros_env):
+    params = write_params(tmp_path / 'params.yaml', **{'image_transport': 'theora'})
+    node = start_node(ros_env, params)
+    out, _ = node.communicate(timeout=60)
+    assert node.returncode == 1, out
+    assert 'image_transport' in out and 'Traceback' not in out
