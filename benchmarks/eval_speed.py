@@ -13,7 +13,8 @@ Both evaluators run on the same random frames (about 10 GT and 10 predictions pe
 classes, some predictions near a GT); the script prints both timings, the ratio, and the largest
 AP difference.
 
-Usage: python benchmarks/eval_speed.py [--frames 1000] [--seed 0] [--skip-baseline]
+Usage: python benchmarks/eval_speed.py [--frames 1000] [--seed 0] [--skip-baseline] [--topo]
+(--topo also times insmapper_ros.evaluation.evaluate_topo on the same frames.)
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from shapely.geometry import CAP_STYLE, JOIN_STYLE, LineString
 from shapely.strtree import STRtree
 
 from insmapper_ros.evaluation.chamfer_ap import EvalFrame, evaluate
+from insmapper_ros.evaluation.topo import evaluate_topo
 from insmapper_ros.map_element import CLASS_NAMES
 
 THRESHOLDS = (0.5, 1.0, 1.5)
@@ -217,6 +219,7 @@ def main() -> None:
     parser.add_argument('--frames', type=int, default=1000)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--skip-baseline', action='store_true')
+    parser.add_argument('--topo', action='store_true')
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -229,6 +232,11 @@ def main() -> None:
     ours = evaluate(frames, thresholds=THRESHOLDS)
     ours_s = time.perf_counter() - start
     print(f'insmapper_ros.evaluation.evaluate: {ours_s:.2f} s, mAP {ours.mean_ap:.6f}')
+    if args.topo:
+        start = time.perf_counter()
+        topo = evaluate_topo(frames)
+        print(f'insmapper_ros.evaluation.evaluate_topo: {time.perf_counter() - start:.2f} s, '
+              f'TOPO {topo.topo:.4f}')
     if args.skip_baseline:
         return
     start = time.perf_counter()

@@ -180,6 +180,10 @@ def _flatten(frames: Sequence[EvalFrame], num_classes: int, is_gt: bool) -> _Fla
             pts = np.asarray(pts, dtype=np.float64)
             if not is_gt and (pts.ndim != 2 or pts.shape[0] < 2):
                 continue  # MapTR get_cls_results: len(pts) < 2 -> skipped
+            if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] != 2:
+                kind = 'GT' if is_gt else 'prediction'
+                raise InputError(f'{kind} points in frame {f} must be (N >= 2, 2), '
+                                 f'got shape {pts.shape}')
             if not 0 <= int(cls) < num_classes:
                 raise InputError(f'class id {cls} in frame {f} outside [0, {num_classes})')
             if not np.isfinite(score):

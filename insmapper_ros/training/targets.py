@@ -16,7 +16,7 @@ from insmapper_ros.geometry import DEFAULT_RANGE, BevRange, points_m_to_norm
 from insmapper_ros.map_element import MapElement
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Targets:
     """Ground truth of one sample, ready for matching and the losses.
 

@@ -182,3 +182,12 @@ def test_equals_the_maptr_reimplementation_of_the_benchmark():
     frames = bench.make_frames(15, seed=7)
     np.testing.assert_allclose(evaluate(frames, thresholds=bench.THRESHOLDS).ap,
                                bench.maptr_evaluate(frames), atol=1e-6)
+
+
+def test_empty_frame_list_and_bad_gt_shape():
+    result = evaluate([])
+    assert result.ap.shape == (4, 3) and result.mean_ap == 0.0
+    with pytest.raises(InputError, match=r'GT points in frame 0 .*\(1, 2\)'):
+        evaluate([EvalFrame(gt=[(0, np.zeros((1, 2)))], pred=[])])
+    with pytest.raises(InputError, match=r'prediction points in frame 0 .*\(5, 3\)'):
+        evaluate([EvalFrame(gt=[], pred=[(0, 0.5, np.zeros((5, 3)))])])
