@@ -77,3 +77,12 @@ def test_int_accepted_for_float_and_raw_transport_topic():
 def test_file_calibration_needs_a_file():
     with pytest.raises(ConfigError, match='calibration.file'):
         NodeParams.from_values({'calibration.source': 'file'})
+
+
+def test_ros_free_node_parts_import_without_rclpy():
+    import subprocess
+    import sys
+    modules = ['params', 'worker', 'frame', 'diagnostics', 'calibration', 'model_loader']
+    code = ('import sys; ' + '; '.join(f'import insmapper_ros.node.{m}' for m in modules)
+            + '; assert "rclpy" not in sys.modules, "rclpy imported"')
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=120)
