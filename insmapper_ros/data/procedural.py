@@ -8,8 +8,10 @@ Layouts (``kind``):
   further out; crossings across the arms, rounded kerbs, and turning connectors (straight
   through from every lane, right turn from the right-most, left turn from the left-most lane)
   so that the centerline graph branches and splits at the junction.
+- ``corridor``: a main road through two junctions (T or 4-way each) 30-110 m apart.
 
-Every road has 2.8-3.8 m lanes, optional paved verges (0.3-2.5 m), and paint drawn from solid /
+Every road has 2.8-3.8 m lanes, optional paved verges (0.3-2.5 m), often driveway notches in
+the kerbs (Pittsburgh streets are full of them), and paint drawn from solid /
 dashed white lane lines, solid / dashed / double yellow or no centre line and optional edge
 lines; paint stops at crossings and before the junction. Lanes are split into 25-60 m segments
 like Argoverse 2 lane segments, linked through successors / predecessors.
@@ -23,11 +25,16 @@ absolute coordinates carry no information. Everything is deterministic from ``se
 from __future__ import annotations
 
 import dataclasses
-from collections import defaultdict
 
 import numpy as np
 
 from insmapper_ros.data.polyline import resample_by_spacing
+from insmapper_ros.data.procedural_junction import (
+    Arm,
+    connect_junction,
+    core_radius,
+    junction_core,
+)
 from insmapper_ros.data.procedural_road import Road, reference_curve, sample_spec, segment_breaks
 from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import ConfigError
@@ -35,8 +42,8 @@ from insmapper_ros.geometry import make_transform
 from insmapper_ros.rig import Rig
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
-KINDS: tuple[str, ...] = ('straight', 'curved', 'junction4', 'junction3')
-KIND_WEIGHTS: tuple[float, ...] = (0.15, 0.25, 0.35, 0.25)
+KINDS: tuple[str, ...] = ('straight', 'curved', 'junction4', 'junction3', 'corridor')
+KIND_WEIGHTS: tuple[float, ...] = (0.1, 0.2, 0.25, 0.2, 0.25)
 BASE_STAMP_NS = 1_600_000_000_000_000_000
 SEED_STAMP_STEP_NS = 100_000_000_000  # 100 s between the base times of consecutive seeds
 SPEED_RANGE_MPS = (5.0, 15.0)
@@ -67,10 +74,12 @@ def _straight_layout(rng: np.random.Generator, drive_m: float, curved: bool) -> 
                           min_radius_m=float(rng.uniform(40.0, 80.0)) if curved else None)
     road = Road('r0', ref, spec)
     layout = _Layout(start_distance_m=start_m)
-    for _ in range(int(rng.choice([0, 1, 2], p=[0.3, 0.45, 0.25]))):
+    for _ in range(int(rng.choice([0, 1, 2], p=[0.2, 0.45, 0.35]))):
         s0 = float(rng.uniform(0.2, 0.8) * length_m)
         layout.crossings.append(road.add_crossing(s0, float(rng.uniform(3.0, 5.0))))
     layout.drivable.append(road.drivable_area())
+    if rng.random() < 0.6:
+        layout.drivable.extend(road.driveways(rng))
     layout.dividers.extend(road.markings())
     lanes, fwd, bwd = road.lanes(segment_breaks(rng, road.length))
     layout.add_lanes(lanes)
@@ -78,18 +87,37 @@ def _straight_layout(rng: np.random.Generator, drive_m: float, curved: bool) -> 
     return layout
 
 
-def _bezier(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray,
-            scale: float = 0.4) -> np.ndarray:
-    """Cubic Bezier from p0 leaving along h0 to p3 arriving along h3, (M, 2) points."""
-    d = scale * float(np.linalg.norm(p3 - p0))
-    p1, p2 = p0 + d * h0, p3 - d * h3
-    t = np.linspace(0.0, 1.0, max(8, int(np.linalg.norm(p3 - p0) / 0.25)))[:, None]
-    return ((1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t ** 2 * p2
-            + t ** 3 * p3)
+def _add_road(rng: np.random.Generator, layout: _Layout, road: Road, junction_start: bool,
+              junction_end: bool) -> tuple[list[list[str]], list[list[str]]]:
+    """Add a road's surface, paint and lanes; junction ends get crossings and a paint gap.
+
+    Returns:
+        (forward_ids, backward_ids) of :meth:`Road.lanes`.
+    """
+    s0, s1 = 0.0, road.length
+    if junction_start:
+        s0 = float(rng.uniform(0.5, 2.5))
+        if rng.random() < 0.7:
+            c0, width = float(rng.uniform(0.5, 3.0)), float(rng.uniform(3.0, 5.0))
+            layout.crossings.append(road.add_crossing(c0, width))
+            s0 = c0 + width + float(rng.uniform(1.0, 3.0))
+    if junction_end:
+        s1 = road.length - float(rng.uniform(0.5, 2.5))
+        if rng.random() < 0.7:
+            c1, width = road.length - float(rng.uniform(0.5, 3.0)), float(rng.uniform(3.0, 5.0))
+            layout.crossings.append(road.add_crossing(c1 - width, width))
+            s1 = c1 - width - float(rng.uniform(1.0, 3.0))
+    layout.drivable.append(road.drivable_area())
+    if rng.random() < 0.6:
+        layout.drivable.extend(road.driveways(rng))
+    layout.dividers.extend(road.markings(s0=s0, s1=s1))
+    lanes, fwd, bwd = road.lanes(segment_breaks(rng, road.length))
+    layout.add_lanes(lanes)
+    return fwd, bwd
 
 
 def _junction_layout(rng: np.random.Generator, n_arms: int, drive_m: float) -> _Layout:
-    """Arms leave the centre outwards; an arm's forward lanes leave, its backward lanes enter.
+    """One junction; arms leave the centre, their forward lanes leave and backward lanes enter.
 
     The drive reaches the junction after 20-70 % of ``drive_m``.
     """
@@ -103,78 +131,71 @@ def _junction_layout(rng: np.random.Generator, n_arms: int, drive_m: float) -> _
     else:
         angles = np.radians([0.0, 90.0 + rng.uniform(-20, 20), 180.0 + rng.uniform(-8, 8)])
         specs = [through, sample_spec(rng), through.reversed()]
-    half_width = max(max(-s.right_edge_m, s.left_edge_m) for s in specs)
-    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
-    r0 = half_width / np.tan(gaps.min() / 2) + float(rng.uniform(1.0, 5.0))
-    roads = []
+    r0 = core_radius(rng, specs, angles)
+    layout = _Layout()
+    arms = []
     for i, (angle, spec) in enumerate(zip(angles, specs, strict=True)):
         u = np.array([np.cos(angle), np.sin(angle)])
         bend = float(rng.uniform(120.0, 400.0)) if rng.random() < 0.4 else None
         ref = reference_curve(rng, r0 * u, float(angle), arm_length_m, bend,
                               straight_start_m=25.0)
-        roads.append(Road(f'arm{i}', ref, spec))
-    layout = _Layout()
-    fwd_ids, bwd_ids = [], []
-    for road in roads:
-        paint_from = float(rng.uniform(0.5, 2.5))
-        if rng.random() < 0.7:
-            crossing = road.add_crossing(float(rng.uniform(0.5, 3.0)), float(rng.uniform(3, 5)))
-            layout.crossings.append(crossing)
-            paint_from = road.crossings[-1][1] + float(rng.uniform(1.0, 3.0))
-        layout.drivable.append(road.drivable_area())
-        layout.dividers.extend(road.markings(s0=paint_from))
-        lanes, fwd, bwd = road.lanes(segment_breaks(rng, road.length))
-        layout.add_lanes(lanes)
-        fwd_ids.append(fwd)
-        bwd_ids.append(bwd)
-    layout.drivable.append(_junction_core(roads))
-    succ: dict[str, list[str]] = defaultdict(list)
-    pred: dict[str, list[str]] = defaultdict(list)
-    for i, road_in in enumerate(roads):
-        heading_in = -road_in.direction(0.0)
-        for j, road_out in enumerate(roads):
-            if i == j:
-                continue
-            turn = np.angle(np.exp(1j * (angles[j] - angles[i] - np.pi)))
-            n_in, n_out = road_in.spec.n_backward, road_out.spec.n_forward
-            if abs(turn) < np.radians(45):
-                pairs = [(k, min(k, n_out - 1)) for k in range(n_in)]
-            elif turn < 0:
-                pairs = [(n_in - 1, n_out - 1)]
-            else:
-                pairs = [(0, 0)]
-            for k, m in pairs:
-                p0 = road_in.point(0.0, road_in.backward_offset(k))
-                p3 = road_out.point(0.0, road_out.forward_offset(m))
-                line = _bezier(p0, heading_in, p3, road_out.direction(0.0))
-                cid = f'conn_{i}{k}_{j}{m}'
-                in_id, out_id = bwd_ids[i][k][-1], fwd_ids[j][m][0]
-                layout.lanes[cid] = Lane(id=cid, centerline=resample_by_spacing(line, 1.0),
-                                         successors=(out_id,), predecessors=(in_id,))
-                succ[in_id].append(cid)
-                pred[out_id].append(cid)
-    for lane_id in list(layout.lanes):
-        lane = layout.lanes[lane_id]
-        layout.lanes[lane_id] = dataclasses.replace(
-            lane, successors=lane.successors + tuple(succ[lane_id]),
-            predecessors=lane.predecessors + tuple(pred[lane_id]))
-    layout.starts = [ids[0] for arm in bwd_ids for ids in arm]
+        road = Road(f'arm{i}', ref, spec)
+        fwd, bwd = _add_road(rng, layout, road, junction_start=True, junction_end=False)
+        arms.append(Arm(road, fwd, bwd))
+    layout.drivable.append(junction_core(arms))
+    connect_junction('j0', arms, layout.lanes)
+    layout.starts = [ids[0] for arm in arms for ids in arm.backward_ids]
     layout.start_distance_m = float(arm_length_m - rng.uniform(0.2, 0.7) * drive_m)
     return layout
 
 
-def _junction_core(roads: list[Road]) -> np.ndarray:
-    """Paved junction area: the arms' end edges joined by rounded kerbs (counter-clockwise)."""
-    ring = []
-    for i, road in enumerate(roads):
-        nxt = roads[(i + 1) % len(roads)]
-        right = road.point(0.0, road.spec.right_edge_m)
-        left = road.point(0.0, road.spec.left_edge_m)
-        nxt_right = nxt.point(0.0, nxt.spec.right_edge_m)
-        ring.append(right)
-        fillet = _bezier(left, -road.direction(0.0), nxt_right, nxt.direction(0.0), scale=0.3)
-        ring.extend(fillet[:-1])
-    return np.array(ring)
+def _corridor_layout(rng: np.random.Generator, drive_m: float) -> _Layout:
+    """A main road through two junctions (each a T or a 4-way) 30-110 m apart kerb to kerb.
+
+    The drive enters from either end and reaches the first junction after 10-35 % of it.
+    """
+    arm_length_m = drive_m + 60.0
+    main = sample_spec(rng)
+    sides, side_specs = [], []
+    for _ in range(2):
+        choice = rng.choice(['north', 'south', 'both'])
+        angles = [a for a, keep in ((90.0, choice != 'south'), (270.0, choice != 'north'))
+                  if keep]
+        sides.append(np.radians([a + rng.uniform(-15, 15) for a in angles]))
+        side_specs.append([sample_spec(rng) for _ in angles])
+    radii = [core_radius(rng, [main, *side_specs[j]], np.concatenate([[0.0, np.pi], sides[j]]))
+             for j in range(2)]
+    centers = [np.zeros(2), np.array([radii[0] + radii[1] + rng.uniform(30.0, 110.0), 0.0])]
+    layout = _Layout()
+    west = Road('west', reference_curve(rng, centers[0] - [radii[0], 0.0], np.pi, arm_length_m,
+                                        _maybe_bend(rng), straight_start_m=25.0),
+                main.reversed())
+    middle_ref = np.linspace(centers[0] + [radii[0], 0.0], centers[1] - [radii[1], 0.0],
+                             int((centers[1][0] - radii[0] - radii[1]) / 0.5) + 2)
+    middle = Road('mid', middle_ref, main)
+    east = Road('east', reference_curve(rng, centers[1] + [radii[1], 0.0], 0.0, arm_length_m,
+                                        _maybe_bend(rng), straight_start_m=25.0), main)
+    junctions = [[Arm(west, *_add_road(rng, layout, west, True, False))],
+                 [Arm(east, *_add_road(rng, layout, east, True, False))]]
+    mid_fwd, mid_bwd = _add_road(rng, layout, middle, True, True)
+    junctions[0].append(Arm(middle, mid_fwd, mid_bwd, at_start=True))
+    junctions[1].append(Arm(middle, mid_fwd, mid_bwd, at_start=False))
+    for j in range(2):
+        for k, (angle, spec) in enumerate(zip(sides[j], side_specs[j], strict=True)):
+            u = np.array([np.cos(angle), np.sin(angle)])
+            road = Road(f'side{j}{k}', reference_curve(rng, centers[j] + radii[j] * u,
+                                                       float(angle), arm_length_m, None), spec)
+            junctions[j].append(Arm(road, *_add_road(rng, layout, road, True, False)))
+        layout.drivable.append(junction_core(junctions[j]))
+        connect_junction(f'j{j}', junctions[j], layout.lanes)
+    layout.starts = [ids[0] for arm in (junctions[0][0], junctions[1][0])
+                     for ids in arm.backward_ids]
+    layout.start_distance_m = float(arm_length_m - rng.uniform(0.1, 0.35) * drive_m)
+    return layout
+
+
+def _maybe_bend(rng: np.random.Generator) -> float | None:
+    return float(rng.uniform(120.0, 400.0)) if rng.random() < 0.4 else None
 
 
 def _route(layout: _Layout, rng: np.random.Generator, start: str, min_length_m: float,
@@ -269,6 +290,8 @@ def generate_world(seed: int, rig: Rig, num_poses: int = 40, interval_s: float =
     drive_m = float(np.sum(speed[:-1]) * interval_s)
     if kind in ('straight', 'curved'):
         layout = _straight_layout(rng, drive_m, curved=kind == 'curved')
+    elif kind == 'corridor':
+        layout = _corridor_layout(rng, drive_m)
     else:
         layout = _junction_layout(rng, 4 if kind == 'junction4' else 3, drive_m)
     start = str(rng.choice(layout.starts))

@@ -184,6 +184,26 @@ class Road:
         return np.stack([self.point(s0, lo), self.point(s1, lo), self.point(s1, hi),
                          self.point(s0, hi)])
 
+    def driveways(self, rng: np.random.Generator, margin_m: float = 10.0) -> list[np.ndarray]:
+        """Random driveway aprons / parking bays: paved notches on the kerbs.
+
+        Returns:
+            (4, 2) rectangles, 3-7 m along the road and 1.5-4 m deep, on both sides, about
+            one per 40 m per side, kept ``margin_m`` from the road ends and off crossings.
+        """
+        out = []
+        for edge, side in ((self.spec.right_edge_m, -1.0), (self.spec.left_edge_m, 1.0)):
+            s = margin_m + float(rng.uniform(0.0, 40.0))
+            while s < self.length - margin_m - 7.0:
+                width, depth = float(rng.uniform(3.0, 7.0)), float(rng.uniform(1.5, 4.0))
+                if not any(c0 - 2.0 < s + width and s < c1 + 2.0 for c0, c1 in self.crossings):
+                    # start 0.1 m inside the kerb so the union with the road has no seam
+                    inner, outer = edge - side * 0.1, edge + side * depth
+                    out.append(np.stack([self.point(s, inner), self.point(s + width, inner),
+                                         self.point(s + width, outer), self.point(s, outer)]))
+                s += width + float(rng.uniform(15.0, 70.0))
+        return out
+
     def _paint_intervals(self, s0: float, s1: float) -> list[tuple[float, float]]:
         """[s0, s1] without the crossings (1 m gap on each side)."""
         intervals = [(s0, s1)]
