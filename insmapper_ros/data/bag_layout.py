@@ -23,8 +23,6 @@ truth is in ``base_link``, stamped with the sample time.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from insmapper_ros import topics as names
@@ -132,8 +130,3 @@ def jpeg_problem(data: bytes) -> str | None:
 def image_format(data: bytes) -> str:
     """``'jpeg'`` or ``'png'`` from the magic bytes."""
     return 'png' if data[:8] == b'\x89PNG\r\n\x1a\n' else 'jpeg'
-
-
-def describe_counts(counts: dict[str, Any]) -> str:
-    """One line per topic: ``  <count>  <topic>``."""
-    return '\n'.join(f'  {n:6d}  {t}' for t, n in sorted(counts.items()))

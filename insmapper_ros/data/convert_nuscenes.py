@@ -18,18 +18,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from insmapper_ros.bags import BagWriter
-from insmapper_ros.data.bag_layout import (
-    SceneBagWriter,
-    describe_counts,
-    image_format,
-    jpeg_problem,
-)
 from insmapper_ros.data.nuscenes_source import (
     CameraImage,
     find_scene,
@@ -39,33 +30,21 @@ from insmapper_ros.data.nuscenes_source import (
     open_nuscenes,
     scene_location,
 )
+from insmapper_ros.data.scene_bag import (
+    SceneImage,
+    SceneSample,
+    SceneSummary,
+    file_reader,
+    print_summary,
+    write_scene_bag,
+)
 from insmapper_ros.errors import DataError
 from insmapper_ros.rig import Rig
 
 
-@dataclass
-class SceneSummary:
-    """What one scene's conversion wrote and skipped."""
-
-    scene: str
-    bag: Path
-    samples: int = 0
-    images: int = 0
-    skipped: list[str] = field(default_factory=list)
-    counts: dict[str, int] = field(default_factory=dict)
-    seconds: float = 0.0
-
-
-def _read_image(image: CameraImage) -> tuple[bytes | None, str | None]:
-    """The image's bytes, or None and the reason it is unusable."""
-    try:
-        data = image.path.read_bytes()
-    except OSError as err:
-        return None, f'cannot read {image.path}: {err.strerror or err}'
-    problem = jpeg_problem(data)
-    if problem is not None:
-        return None, f'corrupt image {image.path}: {problem}'
-    return data, None
+def _scene_image(image: CameraImage) -> SceneImage:
+    return SceneImage(image.camera_model, image.stamp_ns, image.map_from_base,
+                      file_reader(image.path), str(image.path))
 
 
 def convert_scene(nusc, scene_name: str, out_bag: Path, *, sweeps: bool = False,
@@ -76,50 +55,25 @@ def convert_scene(nusc, scene_name: str, out_bag: Path, *, sweeps: bool = False,
     Raises:
         DataError: unknown scene, missing map expansion, or (with ``strict``) a bad image.
     """
-    start = time.perf_counter()
     scene = find_scene(nusc, scene_name)
     samples = list(iter_samples(nusc, scene))
     images = (iter_sweep_images(nusc, scene) if sweeps
-              else sorted((im for s in samples for im in s.images),
-                          key=lambda im: (im.stamp_ns, im.camera)))
+              else [im for s in samples for im in s.images])
     rig = Rig(f'nuscenes-{scene_name}', tuple(im.camera_model for im in samples[0].images))
-    gt_builder = None
+    gt = None
     if ground_truth:
         from insmapper_ros.data.ground_truth import GroundTruthBuilder
 
-        gt_builder = GroundTruthBuilder(load_nuscenes_map(nusc.dataroot,
-                                                          scene_location(nusc, scene)))
-    # Events in time order; at equal stamps the sample (pose, ground truth) goes first.
-    events = sorted([(s.stamp_ns, 0, i) for i, s in enumerate(samples)]
-                    + [(im.stamp_ns, 1, i) for i, im in enumerate(images)])
-    summary = SceneSummary(scene_name, out_bag, samples=len(samples))
-    with BagWriter(out_bag, overwrite=overwrite) as writer:
-        layout = SceneBagWriter(writer, rig.camera_names, ground_truth=ground_truth)
-        layout.static_tf(rig, events[0][0])
-        for stamp_ns, kind, index in events:
-            if kind == 0:
-                sample = samples[index]
-                layout.pose(stamp_ns, sample.map_from_base)
-                if gt_builder is not None:
-                    layout.ground_truth(stamp_ns, gt_builder.build(sample.map_from_base,
-                                                                   n_points=None))
-                continue
-            image = images[index]
-            data, problem = _read_image(image)
-            if problem is not None:
-                if strict:
-                    raise DataError(f'scene {scene_name!r}: {problem}')
-                summary.skipped.append(problem)
-            else:
-                layout.pose(stamp_ns, image.map_from_base)
-                layout.camera_info(image.camera_model, stamp_ns)
-                layout.image(image.camera, stamp_ns, data, image_format(data))
-                summary.images += 1
-            if progress is not None:
-                progress(1)
-        summary.counts = dict(writer.counts)
-    summary.seconds = time.perf_counter() - start
-    return summary
+        builder = GroundTruthBuilder(load_nuscenes_map(nusc.dataroot,
+                                                       scene_location(nusc, scene)))
+
+        def gt(map_from_base):
+            return builder.build(map_from_base, n_points=None)
+
+    return write_scene_bag(scene_name, out_bag, rig,
+                           [SceneSample(s.stamp_ns, s.map_from_base) for s in samples],
+                           [_scene_image(im) for im in images], gt, strict=strict,
+                           overwrite=overwrite, progress=progress)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,13 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     except DataError as err:
         print(f'error: {err}', file=sys.stderr)
         return 1
-    for s in summaries:
-        rate = s.images / s.seconds if s.seconds > 0 else 0.0
-        print(f'{s.scene}: {s.samples} samples, {s.images} images, {len(s.skipped)} skipped, '
-              f'{s.seconds:.1f} s ({rate:.1f} images/s) -> {s.bag}')
-        print(describe_counts(s.counts))
-        for reason in s.skipped:
-            print(f'  skipped: {reason}')
+    for summary in summaries:
+        print_summary(summary)
     return 0
 
 

@@ -23,9 +23,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from insmapper_ros.data.convert_nuscenes import SceneSummary, convert_scene
+from insmapper_ros.data.convert_nuscenes import convert_scene
 from insmapper_ros.data.nuscenes_source import open_nuscenes
 from insmapper_ros.data.nuscenes_writer import write_nuscenes
+from insmapper_ros.data.scene_bag import SceneSummary
 
 DEFAULT_SEED = 3
 DEFAULT_SAMPLES = 40
