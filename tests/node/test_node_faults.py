@@ -11,6 +11,10 @@ pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.image import encoded_to_compressed_msg, rgb_to_image_msg  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
+from msg_conversions.transform import (  # noqa: E402
+    matrix_to_transform_stamped,
+    transforms_to_tf_message,
+)
 from tests.node.harness import CAMS, T0, FakeMapper, Harness  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
@@ -189,3 +193,54 @@ def test_live_parameter_change_and_refusals(harness):
     stamp = h.publish_frame(0)
     h.wait_output(stamp)
     assert h.markers == []
+
+
+def test_nan_transform_is_refused_counted_and_named():
+    h = Harness(FakeMapper())
+    try:
+        for cam in CAMS:
+            h.publish_info(cam)
+        h.publish_tf(cameras=('cam_front',))
+        stamped = matrix_to_transform_stamped(np.eye(4), 'base_link', 'cam_back_optical', T0,
+                                              h.types)
+        stamped.transform.translation.x = float('nan')
+        h.tf_pub.publish(transforms_to_tf_message([stamped], h.types))
+        h.wait_for(lambda: fault_count(h, 'fault/tf_static') == 1, 'tf_static fault')
+        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_frame(0)
+        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
+        h.publish_tf(cameras=('cam_back',))
+        h.wait_for(lambda: 'cam_back_optical' in h.node._tf.frames, 'good tf')
+        assert_resumes(h, 1)
+    finally:
+        h.close()
+
+
+def test_calibration_from_file_without_tf(tmp_path):
+    rig = tmp_path / 'rig.yaml'
+    rig.write_text('frame_id: base_link\ncameras:\n'
+                   '  cam_front:\n    translation: [1.0, 0.0, 1.5]\n'
+                   '    rotation_wxyz: [0.5, -0.5, 0.5, -0.5]\n')
+    h = Harness(FakeMapper(), params={'calibration.source': 'file',
+                                      'calibration.file': str(rig)})
+    try:
+        assert h.peer.count_subscribers('/tf_static') == 0
+        for cam in CAMS:
+            h.publish_info(cam)
+        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_frame(0)
+        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'cam_back not in file')
+        assert fault_count(h, 'fault/transform/cam_front') == 0
+    finally:
+        h.close()
+    rig.write_text(rig.read_text() + '  cam_back:\n    translation: [-1.0, 0.0, 1.5]\n'
+                   '    rotation_wxyz: [0.5, -0.5, -0.5, 0.5]\n')
+    h = Harness(FakeMapper(), params={'calibration.source': 'file',
+                                      'calibration.file': str(rig)})
+    try:
+        for cam in CAMS:
+            h.publish_info(cam)
+        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        assert_resumes(h, 0)
+    finally:
+        h.close()
