@@ -104,3 +104,34 @@ def test_optimising_free_predictions_lowers_every_loss():
 def test_zero_weights_are_rejected():
     with pytest.raises(ConfigError, match='dir = 0'):
         LossWeights(dir=0.0)
+
+
+@pytest.mark.slow  # builds a ResNet-18 model: several seconds on 2 shared cores
+def test_criterion_trains_through_a_tiny_model():
+    from insmapper_ros.model import build_model
+    from insmapper_ros.model.config import (
+        BackboneConfig,
+        DecoderConfig,
+        InputConfig,
+        ModelConfig,
+        QueryConfig,
+        ViewTransformConfig,
+    )
+
+    torch.manual_seed(0)
+    config = ModelConfig(
+        preset='tiny_test', embed_dims=32, ffn_dims=64,
+        input=InputConfig(num_cameras=2, height=64, width=96),
+        backbone=BackboneConfig(depth=18),
+        view_transform=ViewTransformConfig(bev_x=8, bev_y=4, self_attn_heads=4),
+        queries=QueryConfig(num_instances=3, num_points=6, fusion_ffn_hidden=32),
+        decoder=DecoderConfig(num_layers=2, num_heads=4))
+    model = build_model(config)
+    projections = torch.eye(4).expand(1, 2, 4, 4).clone()
+    projections[..., 0, 3] = 48.0  # some points land inside the 96 x 64 image
+    outputs = model(torch.randn(1, 2, 3, 64, 96), projections)
+    losses = SetCriterion()(outputs, [_targets(9, 2)])
+    assert {'loss_cls', 'd0.loss_cls', 'loss'} <= set(losses)
+    losses['loss'].backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
