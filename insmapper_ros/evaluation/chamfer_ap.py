@@ -45,6 +45,7 @@ from insmapper_ros.map_element import CLASS_NAMES, MapElement
 
 NUM_SAMPLE_POINTS = 100  # MapTR: num_fixed_sample_pts
 _PAIR_CHUNK = 256  # pairs per distance batch: 256 x 100 x 100 float64 = 20 MB
+_FRAME_CHUNK = 500  # frames resampled and matched together (bounds memory on 6k-frame sets)
 
 
 class EvalFrame(NamedTuple):
@@ -167,9 +168,12 @@ class _Flat(NamedTuple):
     score: np.ndarray  # (L,) float64 (ones for GT)
 
 
-def _flatten(frames: Sequence[EvalFrame], num_classes: int, is_gt: bool) -> _Flat:
+def _flatten(frames: Sequence[EvalFrame], num_classes: int, is_gt: bool,
+             first_frame: int = 0) -> _Flat:
+    """Flatten ``frames``; ``first_frame`` only offsets the frame numbers in error messages."""
     lines, keys, classes, scores = [], [], [], []
-    for f, frame in enumerate(frames):
+    for f_local, frame in enumerate(frames):
+        f = first_frame + f_local
         items = frame[0] if is_gt else frame[1]
         for item in items:
             if is_gt:
@@ -189,7 +193,7 @@ def _flatten(frames: Sequence[EvalFrame], num_classes: int, is_gt: bool) -> _Fla
             if not np.isfinite(score):
                 raise InputError(f'non-finite prediction score {score} in frame {f}')
             lines.append(pts)
-            keys.append(f * num_classes + int(cls))
+            keys.append(f_local * num_classes + int(cls))
             classes.append(int(cls))
             scores.append(float(score))
     return _Flat(
@@ -287,14 +291,29 @@ def evaluate(
     if not thresholds or min(thresholds) <= 0:
         raise InputError(f'thresholds must be positive metres, got {thresholds}')
     num_classes = len(class_names)
-    gt = _flatten(frames, num_classes, is_gt=True)
-    pred = _flatten(frames, num_classes, is_gt=False)
-    best_gt, best_cd = _best_gt(pred, gt, max(thresholds))
-    num_gt = np.bincount(gt.cls, minlength=num_classes)
-    num_pred = np.bincount(pred.cls, minlength=num_classes)
+    frames = list(frames)
+    # Matching is per frame, so frames are processed in chunks; GT indices become global.
+    parts, gt_classes, gt_offset = [], [], 0
+    for start in range(0, len(frames), _FRAME_CHUNK):
+        chunk = frames[start:start + _FRAME_CHUNK]
+        gt = _flatten(chunk, num_classes, is_gt=True, first_frame=start)
+        pred = _flatten(chunk, num_classes, is_gt=False, first_frame=start)
+        chunk_gt, chunk_cd = _best_gt(pred, gt, max(thresholds))
+        chunk_gt = np.where(chunk_gt >= 0, chunk_gt + gt_offset, -1)
+        parts.append((chunk_gt, chunk_cd, pred.score, pred.cls))
+        gt_classes.append(gt.cls)
+        gt_offset += len(gt.cls)
+    if parts:
+        best_gt, best_cd, score, pred_cls = (np.concatenate(x) for x in zip(*parts, strict=True))
+        gt_cls = np.concatenate(gt_classes)
+    else:
+        best_gt = pred_cls = gt_cls = np.zeros(0, dtype=np.int64)
+        best_cd = score = np.zeros(0)
+    num_gt = np.bincount(gt_cls, minlength=num_classes)
+    num_pred = np.bincount(pred_cls, minlength=num_classes)
     # One global stable order by descending score serves both the per-frame greedy step and
     # the pooled per-class ranking (MapTR sorts per frame, then per class; same order).
-    order = np.argsort(-pred.score, kind='stable')
+    order = np.argsort(-score, kind='stable')
     ap = np.zeros((num_classes, len(thresholds)))
     for t, tau in enumerate(thresholds):
         tp = np.zeros(len(order), dtype=bool)  # indexed by rank
@@ -302,7 +321,7 @@ def evaluate(
         # The highest-ranked eligible prediction per GT claims it; later ones are FP.
         claims = np.unique(best_gt[order[eligible]], return_index=True)[1]
         tp[eligible[claims]] = True
-        ranked_cls = pred.cls[order]
+        ranked_cls = pred_cls[order]
         for k in range(num_classes):
             if num_gt[k] == 0:
                 continue

@@ -191,3 +191,20 @@ def test_empty_frame_list_and_bad_gt_shape():
         evaluate([EvalFrame(gt=[(0, np.zeros((1, 2)))], pred=[])])
     with pytest.raises(InputError, match=r'prediction points in frame 0 .*\(5, 3\)'):
         evaluate([EvalFrame(gt=[], pred=[(0, 0.5, np.zeros((5, 3)))])])
+
+
+def test_frame_chunking_changes_nothing(monkeypatch):
+    from insmapper_ros.evaluation import chamfer_ap
+
+    rng = np.random.default_rng(5)
+    frames = []
+    for _ in range(9):
+        gt = [(int(rng.integers(0, 4)), _line(y=float(rng.uniform(-10, 10)))) for _ in range(3)]
+        pred = [(c, float(rng.random()), p + rng.normal(0, 0.4, 2)) for c, p in gt]
+        frames.append(EvalFrame(gt=gt, pred=pred))
+    whole = evaluate(frames)
+    monkeypatch.setattr(chamfer_ap, '_FRAME_CHUNK', 2)
+    np.testing.assert_array_equal(evaluate(frames).ap, whole.ap)
+    bad = frames[:3] + [EvalFrame(gt=[(0, np.zeros((1, 2)))], pred=[])]
+    with pytest.raises(InputError, match='frame 3'):
+        evaluate(bad)
