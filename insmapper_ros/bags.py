@@ -249,8 +249,8 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
 
     Args:
         bag: bag directory.
-        cameras: camera order; default: every camera with camera_info, the nuScenes model
-            order first, others sorted by name.
+        cameras: camera order; default: every camera with camera_info, in the nuScenes or
+            AV2 ring model order, others after them sorted by name.
         name: rig name.
 
     Raises:
@@ -268,7 +268,9 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
             store.add_tf_message(m.msg)
         else:
             infos.setdefault(_camera_of(m.topic), m.msg)
-    rank = {c: i for i, c in enumerate(NUSCENES_CAMERAS)}
+    from insmapper_ros.data.rigs import AV2_RING_CAMERAS
+
+    rank = {c: i for i, c in enumerate(NUSCENES_CAMERAS + AV2_RING_CAMERAS)}
     order = (list(cameras) if cameras is not None
              else sorted(infos, key=lambda c: (rank.get(c, len(rank)), c)))
     models = []

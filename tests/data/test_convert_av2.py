@@ -1,0 +1,150 @@
+"""AV2 -> bag on a log in AV2's real layout (real map, poses, calibration; synthetic JPEGs)."""
+
+import contextlib
+import io
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from insmapper_ros.bags import bag_topics, iter_messages, read_ground_truth, read_rig
+from insmapper_ros.data.av2 import load_av2_map, load_av2_poses, load_av2_rig
+from insmapper_ros.data.convert_av2 import main
+from insmapper_ros.data.ground_truth import GroundTruthBuilder
+from insmapper_ros.data.nuscenes_writer import interpolate_pose
+from insmapper_ros.data.rigs import AV2_RING_CAMERAS
+from msg_conversions.time import stamp_to_ns
+from msg_conversions.transform import transform_to_matrix
+
+AV2_DATA = Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'av2'
+SENSOR_LOG = AV2_DATA / '7fab2350-7eaf-3b7e-a39d-6937a4c1bede'
+SCENARIO_LOG = AV2_DATA / '0a1e6f0a-1817-4a98-b02e-db8c9327d151'
+pytestmark = pytest.mark.skipif(not SENSOR_LOG.is_dir(),
+                                reason=f'AV2 test logs not found at {AV2_DATA}')
+
+
+def _run(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def make_sensor_log(root: Path, seconds: float = 1.6) -> Path:
+    """The real log's map, poses and calibration plus 20 Hz ring-camera JPEGs (tiny)."""
+    log = root / SENSOR_LOG.name
+    for part in ('map', 'calibration'):
+        shutil.copytree(SENSOR_LOG / part, log / part)
+    shutil.copy(SENSOR_LOG / 'city_SE3_egovehicle.feather', log)
+    t0 = load_av2_poses(log / 'city_SE3_egovehicle.feather')[0].stamp_ns + 1_000_000_000
+    rng = np.random.default_rng(0)
+    for c, cam in enumerate(AV2_RING_CAMERAS):
+        folder = log / 'sensors' / 'cameras' / cam
+        folder.mkdir(parents=True)
+        for k in range(int(seconds * 20)):
+            stamp = t0 + k * 50_000_000 + c * 1_000_000  # cameras a few ms apart
+            ok, buf = cv2.imencode('.jpg', rng.integers(0, 256, (12, 16, 3), dtype=np.uint8))
+            (folder / f'{stamp}.jpg').write_bytes(buf.tobytes())
+    return log
+
+
+@pytest.fixture(scope='module')
+def converted(tmp_path_factory):
+    root = tmp_path_factory.mktemp('av2')
+    log = make_sensor_log(root)
+    code, out, err = _run([str(log), '--out', str(root / 'bags'), '--quiet'])
+    assert code == 0, err
+    return log, root / 'bags' / log.name, out
+
+
+def test_layout_stamps_bytes_and_poses(converted):
+    log, bag, out = converted
+    assert '0 skipped' in out
+    topics = bag_topics(bag)
+    for cam in AV2_RING_CAMERAS:
+        assert topics[f'/cameras/{cam}/image_rect/compressed'].count == 4  # 1.6 s at 2 Hz
+        assert topics[f'/cameras/{cam}/camera_info'].count == 4
+    poses = tuple(load_av2_poses(log / 'city_SE3_egovehicle.feather'))
+    images = 0
+    for m in iter_messages(bag):
+        if m.topic == '/tf':
+            (t,) = m.msg.transforms
+            np.testing.assert_allclose(transform_to_matrix(t),
+                                       interpolate_pose(poses, m.log_time_ns), atol=1e-9)
+        elif m.topic.endswith('/compressed'):
+            cam = m.topic.split('/')[2]
+            assert stamp_to_ns(m.msg.header.stamp) == m.log_time_ns
+            assert m.msg.header.frame_id == f'{cam}_optical'
+            source = log / 'sensors' / 'cameras' / cam / f'{m.log_time_ns}.jpg'
+            assert bytes(m.msg.data) == source.read_bytes()
+            images += 1
+    assert images == 4 * 7
+
+
+def test_tf_static_composes_to_calibration_and_ground_truth_round_trips(converted):
+    log, bag, _ = converted
+    rig = read_rig(bag)
+    assert rig.camera_names == AV2_RING_CAMERAS
+    calib = load_av2_rig(log / 'calibration')
+    for a, b in zip(rig.cameras, calib.cameras, strict=True):
+        np.testing.assert_allclose(a.base_from_optical, b.base_from_optical, atol=1e-12)
+        np.testing.assert_allclose(a.intrinsics, b.intrinsics)
+    poses = tuple(load_av2_poses(log / 'city_SE3_egovehicle.feather'))
+    builder = GroundTruthBuilder(load_av2_map(next((log / 'map').glob('log_map_archive_*'))))
+    gt = read_ground_truth(bag)
+    assert len(gt) == 4
+    for stamp, elements in gt.items():
+        want = builder.build(interpolate_pose(poses, stamp), n_points=None)
+        assert len(elements) == len(want) > 0
+        for a, b in zip(elements, want, strict=True):
+            assert a.category == b.category
+            np.testing.assert_allclose(a.points_m, b.points_m, atol=1e-6)
+
+
+def test_all_images_missing_and_corrupt(tmp_path):
+    log = make_sensor_log(tmp_path, seconds=1.1)
+    code, _, _ = _run([str(log), '--out', str(tmp_path / 'all'), '--all-images', '--quiet'])
+    assert code == 0
+    topics = bag_topics(tmp_path / 'all' / log.name)
+    # All 22 images (0 .. 1.05 s) lie within --max-offset of the samples at 0, 0.5, 1.0 s.
+    assert topics['/cameras/ring_front_center/image_rect/compressed'].count == 22
+    side = sorted((log / 'sensors' / 'cameras' / 'ring_side_left').glob('*.jpg'))
+    for p in side[8:14]:  # no ring_side_left image near the 0.5 s sample
+        p.unlink()
+    rear = sorted((log / 'sensors' / 'cameras' / 'ring_rear_left').glob('*.jpg'))[0]
+    rear.write_bytes(b'\xff\xd8 not really a jpeg')
+    code, out, _ = _run([str(log), '--out', str(tmp_path / 'b'), '--quiet'])
+    assert code == 0 and '2 skipped' in out
+    assert 'ring_side_left: no image within' in out and rear.name in out
+    topics = bag_topics(tmp_path / 'b' / log.name)
+    assert topics['/cameras/ring_side_left/image_rect/compressed'].count == 2
+    assert topics['/cameras/ring_rear_left/image_rect/compressed'].count == 2
+    code, _, err = _run([str(log), '--out', str(tmp_path / 'c'), '--quiet', '--strict'])
+    assert code == 1 and 'ring_side_left' in err
+
+
+def test_bad_inputs(tmp_path):
+    code, _, err = _run([str(tmp_path / 'nope'), '--out', str(tmp_path / 'o')])
+    assert code == 1 and 'not found' in err
+    code, _, err = _run([str(SENSOR_LOG), '--out', str(tmp_path / 'o')])
+    assert code == 1 and 'sensors/cameras' in err and '--render' in err
+    with pytest.raises(SystemExit) as exc, contextlib.redirect_stdout(io.StringIO()):
+        main(['--help'])
+    assert exc.value.code == 0
+
+
+@pytest.mark.skipif(not SCENARIO_LOG.is_dir(), reason='AV2 scenario log not found')
+def test_render_mode_for_a_log_without_images(tmp_path):
+    code, out, err = _run([str(SCENARIO_LOG), '--render', '--scale', '0.05',
+                           '--max-samples', '2', '--out', str(tmp_path), '--quiet'])
+    assert code == 0, err
+    bag = tmp_path / SCENARIO_LOG.name
+    rig = read_rig(bag)
+    assert rig.camera_names == AV2_RING_CAMERAS
+    assert rig.camera('ring_front_center').width == round(1550 * 0.05)
+    topics = bag_topics(bag)
+    assert topics['/ground_truth/map_elements'].count == 2
+    assert all(topics[f'/cameras/{c}/image_rect/compressed'].count == 2
+               for c in AV2_RING_CAMERAS)
