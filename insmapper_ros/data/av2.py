@@ -33,7 +33,8 @@ import numpy as np
 import pyarrow.feather as feather
 import pyarrow.parquet as parquet
 
-from insmapper_ros.data.polyline import resample_polyline
+from insmapper_ros.data.lane_graph import touching_chains
+from insmapper_ros.data.polyline import drop_repeated_points, resample_polyline
 from insmapper_ros.data.rigs import AV2_RING_CAMERAS, av2_ring_rig
 from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import CalibrationError, DataError
@@ -105,6 +106,29 @@ def lane_center(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return 0.5 * (resample_polyline(left, n) + resample_polyline(right, n))
 
 
+def _merge_dividers(pieces: list[np.ndarray], styles: list[tuple[str, str, bool]],
+                    ) -> list[PaintedLine]:
+    """Join lane-segment boundaries end to end into whole painted lines.
+
+    AV2 cuts every boundary at every lane segment; MapTRv2's AV2 converter joins them through
+    the lane graph (``get_path``). Here boundaries whose end points coincide are chained
+    through degree-2 vertices (:func:`touching_chains`), and a chain is cut where the paint
+    changes so each :class:`PaintedLine` has one style.
+    """
+    out = []
+    for chain in touching_chains(pieces):
+        run: list[np.ndarray] = []
+        for n, (edge, rev) in enumerate(chain):
+            run.append(pieces[edge][::-1] if rev else pieces[edge])
+            last = n + 1 == len(chain)
+            if last or styles[chain[n + 1][0]] != styles[edge]:
+                style, color, double = styles[edge]
+                points = drop_repeated_points(np.concatenate(run, axis=0), 1e-6)
+                out.append(PaintedLine(points=points, style=style, color=color, double=double))
+                run = []
+    return out
+
+
 def load_av2_map(map_json_path: str | Path) -> VectorMap:
     """Read an AV2 ``log_map_archive_*.json`` into a :class:`VectorMap` (city frame, metres).
 
@@ -134,7 +158,7 @@ def load_av2_map(map_json_path: str | Path) -> VectorMap:
         except KeyError as err:
             raise DataError(f'AV2 map {path}: crossing {cid} lacks {err}') from err
         crossings.append(np.concatenate([edge1, edge2[::-1]], axis=0))
-    dividers, seen, lanes = [], set(), []
+    pieces, styles, seen, lanes = [], [], set(), []
     for sid, seg in segments.items():
         try:
             left = _xy(seg['left_lane_boundary'], path, f'lane segment {sid}')
@@ -150,12 +174,13 @@ def load_av2_map(map_json_path: str | Path) -> VectorMap:
             if mark == 'NONE' or key in seen:
                 continue
             seen.add(key)
-            style, color, double = mark_style(mark)
-            dividers.append(PaintedLine(points=boundary, style=style, color=color, double=double))
+            pieces.append(boundary)
+            styles.append(mark_style(mark))
         lanes.append(Lane(id=str(sid), centerline=lane_center(left, right),
                           successors=tuple(str(s) for s in succ),
                           predecessors=tuple(str(p) for p in pred)))
-    return VectorMap(name=path.stem, dividers=tuple(dividers), crossings=tuple(crossings),
+    return VectorMap(name=path.stem, dividers=tuple(_merge_dividers(pieces, styles)),
+                     crossings=tuple(crossings),
                      drivable_areas=tuple(drivable), lanes=tuple(lanes))
 
 

@@ -41,6 +41,50 @@ def _join(parts: list[np.ndarray]) -> np.ndarray:
     return drop_repeated_points(np.concatenate(parts, axis=0), _JOIN_TOL_M)
 
 
+def chain_edges(ends: list[tuple[object, object]]) -> list[list[tuple[int, bool]]]:
+    """Group graph edges into maximal chains through vertices of degree 2.
+
+    Args:
+        ends: per edge its (start vertex, end vertex); vertices are any hashable keys.
+
+    Returns:
+        chains as lists of (edge index, reversed) in walking order; every edge is in exactly
+        one chain. A chain ends at a vertex of degree 1 or > 2; a cycle of degree-2 vertices is
+        one chain starting at its lowest edge index.
+    """
+    incident: dict = defaultdict(list)  # vertex -> [(edge, end at this vertex: 0 / 1)]
+    for edge, (start, end) in enumerate(ends):
+        incident[start].append((edge, 0))
+        incident[end].append((edge, 1))
+    visited: set[int] = set()
+
+    def walk(edge: int, enter_end: int) -> list[tuple[int, bool]]:
+        chain = []
+        while True:
+            visited.add(edge)
+            chain.append((edge, enter_end == 1))
+            vertex = ends[edge][1 - enter_end]
+            nxt = [e for e in incident[vertex] if e != (edge, 1 - enter_end)]
+            if len(incident[vertex]) != 2 or nxt[0][0] in visited:
+                return chain
+            edge, enter_end = nxt[0]
+
+    chains = []
+    # Start at every vertex of degree != 2 so chains end at junctions and dead ends.
+    for edge in range(len(ends)):
+        for end in (0, 1):
+            if edge not in visited and len(incident[ends[edge][end]]) != 2:
+                chains.append(walk(edge, end))
+    for edge in range(len(ends)):  # what is left are cycles through degree-2 vertices only
+        if edge not in visited:
+            chains.append(walk(edge, 0))
+    return chains
+
+
+def _chain_points(lines: list[np.ndarray], chain: list[tuple[int, bool]]) -> np.ndarray:
+    return _join([lines[e][::-1] if rev else lines[e] for e, rev in chain])
+
+
 def split_lane_graph(lanes: tuple[Lane, ...] | list[Lane]) -> list[np.ndarray]:
     """Join lanes through the lane graph and split at every vertex of degree > 2.
 
@@ -64,34 +108,30 @@ def split_lane_graph(lanes: tuple[Lane, ...] | list[Lane]) -> list[np.ndarray]:
         for pred in lane.predecessors:
             if pred in by_id:
                 uf.union((pred, 1), (lane.id, 0))
-    # vertex -> list of (lane id, end at this vertex: 0 start / 1 end)
-    incident: dict = defaultdict(list)
-    for lane_id in by_id:
-        incident[uf.find((lane_id, 0))].append((lane_id, 0))
-        incident[uf.find((lane_id, 1))].append((lane_id, 1))
-
-    visited: set[str] = set()
-    chains: list[np.ndarray] = []
-
-    def walk(lane_id: str, enter_end: int) -> np.ndarray:
-        """Follow edges from ``lane_id`` entered at ``enter_end`` while vertices have degree 2."""
-        parts = []
-        while True:
-            visited.add(lane_id)
-            points = np.asarray(by_id[lane_id].centerline, dtype=np.float64)[:, :2]
-            parts.append(points if enter_end == 0 else points[::-1])
-            vertex = uf.find((lane_id, 1 - enter_end))
-            nxt = [e for e in incident[vertex] if e != (lane_id, 1 - enter_end)]
-            if len(incident[vertex]) != 2 or nxt[0][0] in visited:
-                return _join(parts)
-            lane_id, enter_end = nxt[0]
-
-    # Start at every vertex of degree != 2 so chains end at junctions and dead ends.
-    for lane_id in by_id:
-        for end in (0, 1):
-            if lane_id not in visited and len(incident[uf.find((lane_id, end))]) != 2:
-                chains.append(walk(lane_id, end))
-    for lane_id in by_id:  # what is left are cycles through degree-2 vertices only
-        if lane_id not in visited:
-            chains.append(walk(lane_id, 0))
+    ids = list(by_id)
+    lines = [np.asarray(by_id[i].centerline, dtype=np.float64)[:, :2] for i in ids]
+    ends = [(uf.find((i, 0)), uf.find((i, 1))) for i in ids]
+    chains = [_chain_points(lines, chain) for chain in chain_edges(ends)]
     return [c for c in chains if len(c) >= 2]
+
+
+def touching_chains(lines: list[np.ndarray], tol_m: float = 0.01) -> list[list[tuple[int, bool]]]:
+    """Chains of polylines whose end points coincide (within ``tol_m``), split where > 2 meet.
+
+    Args:
+        lines: (N, 2) polylines, metres.
+        tol_m: end points closer than this (on a grid of this size) are the same vertex.
+
+    Returns:
+        :func:`chain_edges` chains over ``lines``.
+    """
+    def key(point: np.ndarray) -> tuple[int, int]:
+        return int(np.round(point[0] / tol_m)), int(np.round(point[1] / tol_m))
+
+    return chain_edges([(key(line[0]), key(line[-1])) for line in lines])
+
+
+def merge_touching(lines: list[np.ndarray], tol_m: float = 0.01) -> list[np.ndarray]:
+    """:func:`touching_chains` joined into polylines, (M, 2) float64 each."""
+    return [_chain_points([np.asarray(x, dtype=np.float64) for x in lines], chain)
+            for chain in touching_chains(lines, tol_m)]

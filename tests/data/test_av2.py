@@ -33,12 +33,16 @@ def pts(*xy):
 
 
 def tiny_map(tmp_path):
-    """Two parallel eastbound lanes sharing a dashed boundary, one successor, a crossing."""
+    """Lanes 1 and 2 side by side share a dashed boundary; lane 3 continues lane 1.
+
+    Lane 1's dashed left boundary continues as lane 3's dashed left boundary (one line, 0-40
+    m); lane 1's dashed right boundary becomes lane 3's solid one at x = 20 (two lines).
+    """
     data = {
         'lane_segments': {
             '1': {'id': 1, 'left_lane_boundary': pts((0, 3.5), (20, 3.5)),
                   'right_lane_boundary': pts((0, 0), (10, 0), (20, 0)),
-                  'left_lane_mark_type': 'DASHED_WHITE', 'right_lane_mark_type': 'NONE',
+                  'left_lane_mark_type': 'DASHED_WHITE', 'right_lane_mark_type': 'DASHED_WHITE',
                   'successors': [3], 'predecessors': [], 'is_intersection': False,
                   'lane_type': 'VEHICLE'},
             '2': {'id': 2, 'left_lane_boundary': pts((0, 7), (20, 7)),
@@ -48,7 +52,7 @@ def tiny_map(tmp_path):
                   'predecessors': [], 'is_intersection': False, 'lane_type': 'VEHICLE'},
             '3': {'id': 3, 'left_lane_boundary': pts((20, 3.5), (40, 3.5)),
                   'right_lane_boundary': pts((20, 0), (40, 0)),
-                  'left_lane_mark_type': 'NONE', 'right_lane_mark_type': 'SOLID_WHITE',
+                  'left_lane_mark_type': 'DASHED_WHITE', 'right_lane_mark_type': 'SOLID_WHITE',
                   'successors': [], 'predecessors': [1], 'is_intersection': False,
                   'lane_type': 'BIKE'},
         },
@@ -64,10 +68,15 @@ def tiny_map(tmp_path):
 
 def test_map_layers_from_the_json(tmp_path):
     vm = load_av2_map(tiny_map(tmp_path))
-    # shared boundary 1-left / 2-right kept once; NONE skipped
-    styles = sorted((d.style, d.color, d.double) for d in vm.dividers)
-    assert styles == [('dashed', 'white', False), ('solid', 'white', False),
-                      ('solid', 'yellow', True)]
+    # shared boundary 1-left / 2-right kept once, joined with 3-left; paint change cuts y = 0
+    lines = sorted(((d.style, d.color, d.double), d.points[0, 1], d.points[:, 0].min(),
+                    d.points[:, 0].max()) for d in vm.dividers)
+    assert lines == [(('dashed', 'white', False), 0.0, 0.0, 20.0),
+                     (('dashed', 'white', False), 3.5, 0.0, 40.0),
+                     (('solid', 'white', False), 0.0, 20.0, 40.0),
+                     (('solid', 'yellow', True), 7.0, 0.0, 20.0)]
+    (joined,) = [d for d in vm.dividers if d.points[0, 1] == 3.5]
+    assert len(joined.points) == 3  # the joint point is not repeated
     (crossing,) = vm.crossings
     np.testing.assert_allclose(crossing, [[5, 0], [5, 7], [8, 7], [8, 0]])
     (area,) = vm.drivable_areas
@@ -103,7 +112,7 @@ def test_ground_truth_of_the_tiny_map(tmp_path):
     pose[:2, 3] = [20.0, 3.5]
     elements = GroundTruthBuilder(vm).build(pose, n_points=None)
     counts = collections.Counter(e.class_name for e in elements)
-    assert counts == {'divider': 3, 'ped_crossing': 1, 'boundary': 1, 'centerline': 2}
+    assert counts == {'divider': 4, 'ped_crossing': 1, 'boundary': 1, 'centerline': 2}
     (boundary,) = [e for e in elements if e.class_name == 'boundary']
     assert boundary.closed  # the 40 x 7 m area lies inside the patch around (20, 3.5)
 

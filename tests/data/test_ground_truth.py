@@ -11,7 +11,7 @@ from insmapper_ros.data.ground_truth import (
     permutation_targets,
     planar_base_from_map,
 )
-from insmapper_ros.data.lane_graph import split_lane_graph
+from insmapper_ros.data.lane_graph import merge_touching, split_lane_graph
 from insmapper_ros.data.polyline import resample_polyline
 from insmapper_ros.errors import DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
@@ -270,3 +270,15 @@ def test_permutation_targets_clamp_to_the_range():
     assert points[valid][..., 0].max() == pytest.approx(30.0)
     unclamped, _ = permutation_targets([crossing], bev_range=None)
     assert unclamped[valid][..., 0].max() == pytest.approx(30.2)
+
+
+def test_touching_polylines_merge_through_degree_two_points_only():
+    a = np.array([[0.0, 0.0], [10.0, 0.0]])
+    b = np.array([[20.0, 0.0], [10.0, 0.0]])  # reversed, touches a at (10, 0)
+    c = np.array([[20.0, 0.0], [30.0, 0.0]])
+    (line,) = merge_touching([a, b, c])
+    np.testing.assert_allclose(sorted(line[:, 0]), [0, 10, 20, 30])
+    spur = np.array([[10.0, 0.0], [10.0, 5.0]])  # a third line at (10, 0) splits there
+    assert len(merge_touching([a, b, c, spur])) == 3
+    apart = np.array([[30.5, 0.0], [40.0, 0.0]])  # 0.5 m gap: not touching
+    assert len(merge_touching([a, b, c, apart])) == 2
