@@ -122,6 +122,9 @@ class HungarianMatcher:
             if sizes[b] == 0:
                 out.append((empty, empty, empty))
                 continue
+            if not bool(torch.isfinite(cost_b[b]).all()):
+                raise InputError(f'non-finite matching cost in batch sample {b} '
+                                 '(NaN or inf in pred_logits / pred_points)')
             rows, cols = linear_sum_assignment(cost_b[b].numpy())
             rows_t = torch.as_tensor(rows, dtype=torch.int64)
             cols_t = torch.as_tensor(cols, dtype=torch.int64)

@@ -100,3 +100,11 @@ def test_targets_from_elements_normalise_permutations():
 def test_targets_reject_an_instance_without_valid_ordering():
     with pytest.raises(InputError, match=r'\[0\]'):
         Targets(torch.tensor([0]), torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, dtype=torch.bool))
+
+
+def test_non_finite_predictions_are_an_input_error():
+    target = _targets(torch.Generator().manual_seed(4), 2)
+    points = torch.rand(1, 3, 5, 2)
+    points[0, 1, 2, 0] = float('nan')
+    with pytest.raises(InputError, match='sample 0'):
+        HungarianMatcher().match(torch.zeros(1, 3, 4), points, [target])
