@@ -85,7 +85,7 @@ def test_stamps_start_at_the_seed_base_time():
 
 
 def test_lane_graph_is_consistent_and_junctions_split_centerlines():
-    for kind in ('junction4', 'junction3'):
+    for kind in ('junction4', 'junction3', 'corridor'):
         vm = generate_world(3, RIG, kind=kind).vector_map
         lanes = {lane.id: lane for lane in vm.lanes}
         for lane in vm.lanes:
