@@ -26,7 +26,8 @@ Our choices (InsMapper never published its settings; spec/MODEL.md section 6):
   propagation distance (Sat2Graph places them at exact multiples of the step from the start,
   the same up to half a step).
 - A seed's partner is the nearest predicted node, not the nearest point on an edge (at most a
-  quarter of the spacing apart). Sat2Graph's extra de-duplication of nearby seeds
+  quarter of the spacing apart), under the same angle limit as the marble matching (Sat2Graph
+  pairs seeds within 15 degrees). Sat2Graph's extra de-duplication of nearby seeds
   (``TOPO121``) is not done.
 - Per class: each class's polylines form their own graph; the aggregate pools seeds of all
   frames, and the overall TOPO is the mean F1 over classes that have GT.
