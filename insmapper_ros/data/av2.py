@@ -20,7 +20,9 @@ Reads the real Argoverse 2 on-disk formats with json and pyarrow only (no av2 pa
   ``start_timestamp`` to ``end_timestamp``.
 
 The map frame of the resulting world is the AV2 city frame; base_link is the AV2 egovehicle
-frame (rear axle, z up).
+frame (rear axle, z up). Its origin is about 0.32 m above the ground raster in the sensor logs
+(measured on both), not at ground level as in the procedural worlds; ground truth is 2-D and
+does not care, the model's pillar heights see a 0.3 m shift.
 """
 
 from __future__ import annotations

@@ -85,8 +85,8 @@ def _line_pieces(geom: BaseGeometry) -> list[np.ndarray]:
 
 def _near(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
     """Cheap prefilter: does the bounding box of ``points`` come within ``radius`` of center."""
-    lo = points.min(axis=0)
-    hi = points.max(axis=0)
+    lo = points[:, :2].min(axis=0)
+    hi = points[:, :2].max(axis=0)
     return bool(np.all(lo <= center + radius) and np.all(hi >= center - radius))
 
 
