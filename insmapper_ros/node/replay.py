@@ -56,6 +56,7 @@ class ReplayConfig:
     discovery_timeout_s: float = 20.0
     linger_s: float = 2.0
     progress: bool = True
+    max_sets: int | None = None
 
 
 @dataclass
@@ -69,12 +70,20 @@ class ReplaySummary:
     missing_outputs: int = 0
     node_dropped: str = 'n/a'
     recorded: dict[str, int] = field(default_factory=dict)
+    processing_ms: list[float] = field(default_factory=list)
+    wall_s: float = 0.0
 
     def lines(self) -> list[str]:
         """Human-readable summary."""
-        out = [f'published {self.messages} messages, {self.sets} synchronised sets',
+        fps = self.sets / self.wall_s if self.wall_s > 0 else 0.0
+        out = [f'published {self.messages} messages, {self.sets} synchronised sets in '
+               f'{self.wall_s:.1f} s ({fps:.2f} sets/s)',
                f'outputs received {self.outputs}, missing {self.missing_outputs}, '
                f'node dropped sets {self.node_dropped}']
+        if self.processing_ms:
+            ms = sorted(self.processing_ms)
+            out.append(f'node processing time (last image -> publish) p50 '
+                       f'{ms[len(ms) // 2]:.1f} ms, max {ms[-1]:.1f} ms')
         if self.recorded:
             out.append(f'recorded {self.recorded}')
         return out
@@ -129,6 +138,7 @@ class Player(Node):
         self._clock_type = types.msg('rosgraph_msgs/msg/Clock')
         self._cond = threading.Condition()
         self.output_stamps: list[int] = []
+        self.processing_ms: list[float] = []
         self.last_dropped = 'n/a'
         self.create_subscription(types.msg('insmapper_msgs/msg/MapElementArray'),
                                  f'/{config.node_name}/map_elements', self._on_output,
@@ -139,6 +149,7 @@ class Player(Node):
     def _on_output(self, msg) -> None:
         with self._cond:
             self.output_stamps.append(stamp_to_ns(msg.header.stamp))
+            self.processing_ms.append(float(msg.processing_time_ms))
             self._cond.notify_all()
 
     def _on_diagnostics(self, msg) -> None:
@@ -214,6 +225,7 @@ def run_replay(config: ReplayConfig, context=None,
             time.sleep(config.linger_s)  # outputs of the last sets
     finally:
         summary.outputs = len(player.output_stamps)
+        summary.processing_ms = list(player.processing_ms)
         summary.node_dropped = player.last_dropped
         if recorder is not None:
             time.sleep(0.2)
@@ -251,7 +263,10 @@ def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
     total = sum(info.count for info in player.topics.values())
     bar = tqdm(total=total, unit='msg', disable=not config.progress, file=sys.stderr)
     start_wall, first_log = time.monotonic(), None
+    began = start_wall
     for topic, msgtype, log_time, raw in iter_serialized(config.bag):
+        if config.max_sets is not None and summary.sets >= config.max_sets:
+            break
         if first_log is None:
             first_log = log_time
         if config.rate > 0:
@@ -280,6 +295,7 @@ def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
                 summary.missing_outputs += 1
                 log(f'warning: no output for set {synced.stamp_ns} within '
                     f'{config.output_timeout_s} s')
+    summary.wall_s = time.monotonic() - began
     bar.close()
 
 
@@ -296,6 +312,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--slop-s', type=float, default=DEFAULT_SLOP_S)
     parser.add_argument('--timeout-s', type=float, default=60.0,
                         help='lockstep: longest wait for one output')
+    parser.add_argument('--max-sets', type=int, help='stop after this many synchronised sets')
     parser.add_argument('--no-progress', action='store_true')
     return parser
 
@@ -307,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
                           record=args.record, node_name=args.node_name,
                           cameras=tuple(args.cameras) if args.cameras else None,
                           slop_s=args.slop_s, output_timeout_s=args.timeout_s,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, max_sets=args.max_sets)
     rclpy.init(args=['insmapper_replay'])
     try:
         summary = run_replay(config)
