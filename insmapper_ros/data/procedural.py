@@ -97,13 +97,13 @@ def _add_road(rng: np.random.Generator, layout: _Layout, road: Road, junction_st
     s0, s1 = 0.0, road.length
     if junction_start:
         s0 = float(rng.uniform(0.5, 2.5))
-        if rng.random() < 0.7:
+        if rng.random() < 0.8:
             c0, width = float(rng.uniform(0.5, 3.0)), float(rng.uniform(3.0, 5.0))
             layout.crossings.append(road.add_crossing(c0, width))
             s0 = c0 + width + float(rng.uniform(1.0, 3.0))
     if junction_end:
         s1 = road.length - float(rng.uniform(0.5, 2.5))
-        if rng.random() < 0.7:
+        if rng.random() < 0.8:
             c1, width = road.length - float(rng.uniform(0.5, 3.0)), float(rng.uniform(3.0, 5.0))
             layout.crossings.append(road.add_crossing(c1 - width, width))
             s1 = c1 - width - float(rng.uniform(1.0, 3.0))

@@ -15,6 +15,7 @@ from insmapper_ros.data.polyline import resample_by_spacing
 from insmapper_ros.vector_map import Lane, PaintedLine
 
 REF_SPACING_M = 0.5
+BIKE_LANE_MIN_M = 1.4
 LANE_POINT_SPACING_M = 1.0
 
 
@@ -32,6 +33,9 @@ class RoadSpec:
             ``'none'``; only drawn when both directions have lanes.
         lane_marking: ``'dashed'`` or ``'solid'`` white between lanes of one direction.
         edge_lines: solid edge lines at the outer lane edges.
+        bike_lanes: with edge lines, every verge of at least ``BIKE_LANE_MIN_M`` is a bike lane
+            (a lane of the graph, as Argoverse 2 maps bike lanes) running with the traffic
+            next to it; bike lanes end at junctions.
     """
 
     n_forward: int
@@ -42,6 +46,7 @@ class RoadSpec:
     center_marking: str = 'double_yellow'
     lane_marking: str = 'dashed'
     edge_lines: bool = False
+    bike_lanes: bool = False
 
     @property
     def right_edge_m(self) -> float:
@@ -57,7 +62,7 @@ class RoadSpec:
         """The same road seen from its other end."""
         return RoadSpec(self.n_backward, self.n_forward, self.lane_width_m,
                         self.shoulder_left_m, self.shoulder_right_m, self.center_marking,
-                        self.lane_marking, self.edge_lines)
+                        self.lane_marking, self.edge_lines, self.bike_lanes)
 
 
 def sample_spec(rng: np.random.Generator, one_way_p: float = 0.0) -> RoadSpec:
@@ -66,6 +71,7 @@ def sample_spec(rng: np.random.Generator, one_way_p: float = 0.0) -> RoadSpec:
     n_fwd = int(rng.choice(counts, p=[0.5, 0.35, 0.15]))
     n_bwd = 0 if rng.random() < one_way_p else int(rng.choice(counts, p=[0.5, 0.35, 0.15]))
     shoulders = [0.0 if rng.random() < 0.4 else float(rng.uniform(0.3, 2.5)) for _ in range(2)]
+    edge_lines = bool(rng.random() < 0.5)
     center = str(rng.choice(['double_yellow', 'solid_yellow', 'dashed_yellow', 'none'],
                             p=[0.45, 0.15, 0.2, 0.2]))
     return RoadSpec(n_forward=n_fwd, n_backward=n_bwd,
@@ -73,7 +79,8 @@ def sample_spec(rng: np.random.Generator, one_way_p: float = 0.0) -> RoadSpec:
                     shoulder_right_m=shoulders[0], shoulder_left_m=shoulders[1],
                     center_marking=center,
                     lane_marking='dashed' if rng.random() < 0.85 else 'solid',
-                    edge_lines=bool(rng.random() < 0.5))
+                    edge_lines=edge_lines,
+                    bike_lanes=edge_lines and bool(rng.random() < 0.5))
 
 
 def reference_curve(rng: np.random.Generator, start: np.ndarray, heading: float,
@@ -272,7 +279,31 @@ class Road:
                                       successors=(ids[j + 1],) if j + 1 < len(ids) else (),
                                       predecessors=(ids[j - 1],) if j > 0 else ()))
                 ids_out.append(ids)
+        lanes.extend(self._bike_lanes(breaks))
         return lanes, forward_ids, backward_ids
+
+    def _bike_lanes(self, breaks: np.ndarray) -> list[Lane]:
+        """Bike lanes along wide verges (see :attr:`RoadSpec.bike_lanes`), linked in order."""
+        spec = self.spec
+        out: list[Lane] = []
+        if not (spec.bike_lanes and spec.edge_lines):
+            return out
+        sides = (('f', spec.n_forward, spec.shoulder_right_m, spec.right_edge_m),
+                 ('b', spec.n_backward, spec.shoulder_left_m, spec.left_edge_m))
+        for direction, count, width, edge in sides:
+            if count == 0 or width < BIKE_LANE_MIN_M:
+                continue
+            offset = edge + (width / 2 if direction == 'f' else -width / 2)
+            pieces = list(zip(breaks[:-1], breaks[1:], strict=True))
+            pieces = pieces if direction == 'f' else pieces[::-1]
+            ids = [f'{self.name}_{direction}bike_{j}' for j in range(len(pieces))]
+            for j, (a, b) in enumerate(pieces):
+                line = self.offset_line(offset, float(min(a, b)), float(max(a, b)))
+                out.append(Lane(id=ids[j], centerline=_resample(line if direction == 'f'
+                                                                else line[::-1]),
+                                successors=(ids[j + 1],) if j + 1 < len(ids) else (),
+                                predecessors=(ids[j - 1],) if j > 0 else ()))
+        return out
 
 
 def _resample(line: np.ndarray) -> np.ndarray:

@@ -1,5 +1,7 @@
 """Procedural worlds: deterministic per seed, varied, drivable, with rich ground truth."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from shapely import ops
@@ -13,7 +15,7 @@ from insmapper_ros.data.procedural import (
     SEED_STAMP_STEP_NS,
     generate_world,
 )
-from insmapper_ros.data.procedural_road import sample_spec
+from insmapper_ros.data.procedural_road import Road, RoadSpec, sample_spec
 from insmapper_ros.data.rigs import nuscenes_rig
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.map_element import Category
@@ -121,3 +123,18 @@ def test_invalid_arguments_raise_config_errors():
         generate_world(0, RIG, kind='roundabout')
     with pytest.raises(ConfigError, match='num_poses=0'):
         generate_world(0, RIG, num_poses=0)
+
+
+def test_wide_verges_with_edge_lines_carry_bike_lanes():
+    spec = RoadSpec(n_forward=1, n_backward=1, lane_width_m=3.0, shoulder_right_m=1.8,
+                    shoulder_left_m=0.5, edge_lines=True, bike_lanes=True)
+    road = Road('r', np.stack([np.linspace(0, 100, 201), np.zeros(201)], axis=1), spec)
+    lanes, fwd, bwd = road.lanes(np.array([0.0, 50.0, 100.0]))
+    bike = [lane for lane in lanes if 'bike' in lane.id]
+    assert len(bike) == 2  # two segments on the right verge; the left one is too narrow
+    assert all('bike' not in i for ids in fwd + bwd for i in ids)
+    np.testing.assert_allclose(bike[0].centerline[:, 1], -3.0 - 0.9)  # middle of the verge
+    assert bike[0].centerline[-1, 0] > bike[0].centerline[0, 0]  # with the traffic
+    assert bike[0].successors == (bike[1].id,)
+    plain = Road('r', road.reference, dataclasses.replace(spec, bike_lanes=False))
+    assert not [lane for lane in plain.lanes(np.array([0.0, 100.0]))[0] if 'bike' in lane.id]
