@@ -3,6 +3,7 @@
 The node runs a tiny fresh-weights model (tests/node/tiny_model.yaml) on the CPU.
 """
 
+import dataclasses
 import os
 import random
 import signal
@@ -146,3 +147,71 @@ def test_invalid_parameter_stops_with_reason(tmp_path, ros_env):
     out, _ = node.communicate(timeout=60)
     assert node.returncode == 1, out
     assert 'image_transport' in out and 'Traceback' not in out
+
+
+SAMPLE_BAG = Path(__file__).resolve().parents[2] / 'bags' / 'sample_nuscenes'
+SAMPLE_SETS = 12
+
+
+def test_sample_bag_lockstep_every_set_one_output(tmp_path, ros_env):
+    if not (SAMPLE_BAG / 'metadata.yaml').is_file():
+        pytest.skip(f'sample bag {SAMPLE_BAG} absent (insmapper make-sample)')
+    from insmapper_ros.bags import read_ground_truth
+    from insmapper_ros.model.config import load_config, save_config
+    from insmapper_ros.rig import NUSCENES_CAMERAS
+
+    config = load_config(TINY_MODEL)
+    six = tmp_path / 'tiny6.yaml'
+    save_config(config.replace(input=dataclasses.replace(config.input, num_cameras=6)), six)
+    params = write_params(tmp_path / 'params.yaml', cameras=list(NUSCENES_CAMERAS),
+                          **{'model.preset': str(six)})
+    node = start_node(ros_env, params)
+    out_bag = tmp_path / 'outputs'
+    try:
+        replay = subprocess.run(
+            [sys.executable, '-m', 'insmapper_ros.node.replay', str(SAMPLE_BAG), '--lockstep',
+             '--rate', '0', '--record', str(out_bag), '--no-progress', '--timeout-s', '60',
+             '--max-sets', str(SAMPLE_SETS)],
+            env=ros_env, capture_output=True, text=True, timeout=200)
+    finally:
+        code, node_log = stop(node, signal.SIGINT)
+    assert replay.returncode == 0, replay.stdout + replay.stderr + node_log
+    assert code == 0, node_log
+    stamps = [stamp_to_ns(m.msg.header.stamp)
+              for m in iter_messages(out_bag, ['/insmapper_node/map_elements'])]
+    gt = sorted(read_ground_truth(SAMPLE_BAG))
+    assert len(gt) == 40
+    # Set stamp = cam_front's, which fires 15 ms after the sample (LIDAR_TOP) time.
+    assert stamps == [g + 15_000_000 for g in gt[:SAMPLE_SETS]]
+
+
+def test_paced_replay_publishes_clock_and_keeps_log_time_pace(tmp_path, ros_env):
+    from tests.node.bagmaker import PERIOD_NS, T0
+    frames = 10
+    bag = make_bag(tmp_path / 'scene', frames=frames)
+    node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
+    out_bag = tmp_path / 'outputs'
+    try:
+        # Wait until the node is up so the paced run is not spent in discovery.
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and 'waiting for' not in node.stdout.readline():
+            pass
+        start = time.monotonic()
+        replay = subprocess.run(
+            [sys.executable, '-m', 'insmapper_ros.node.replay', str(bag), '--rate', '2',
+             '--record', str(out_bag), '--no-progress'],
+            env=ros_env, capture_output=True, text=True, timeout=120)
+        wall_s = time.monotonic() - start
+    finally:
+        code, node_log = stop(node, signal.SIGINT)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    assert code == 0, node_log
+    bag_span_s = (frames - 1) * PERIOD_NS / 1e9
+    assert wall_s >= bag_span_s / 2  # paced at twice log-time speed
+    outputs = list(iter_messages(out_bag, ['/insmapper_node/map_elements']))
+    stamps = [stamp_to_ns(m.msg.header.stamp) for m in outputs]
+    assert stamps, replay.stdout + node_log
+    assert stamps == sorted(stamps) and set(stamps) <= set(frame_stamps(frames))
+    # The recorder follows /clock: log times lie on the bag's timeline, not the wall clock.
+    for m in outputs:
+        assert T0 <= m.log_time_ns <= T0 + frames * PERIOD_NS
