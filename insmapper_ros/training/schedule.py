@@ -51,7 +51,9 @@ def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.AdamW:
     if backbone:
         lr = config.lr * config.backbone_lr_mult
         groups.append({'params': backbone, 'lr': lr, 'initial_lr': lr, 'name': 'backbone'})
-    return torch.optim.AdamW(groups, lr=config.lr, weight_decay=config.weight_decay)
+    # fused: one kernel for all parameters (CPU and CUDA); the per-tensor loop costs as much
+    # as a small model's forward pass on CPU.
+    return torch.optim.AdamW(groups, lr=config.lr, weight_decay=config.weight_decay, fused=True)
 
 
 def set_lr(optimizer: torch.optim.Optimizer, step: int, config: TrainConfig) -> float:
