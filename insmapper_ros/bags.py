@@ -180,20 +180,36 @@ def bag_topics(bag: str | Path) -> dict[str, TopicInfo]:
         reader.close()
 
 
+def _raw(reader: Reader, bag: str | Path,
+         topics: Iterable[str] | None) -> Iterator[tuple[str, str, int, bytes]]:
+    wanted = None if topics is None else set(topics)
+    conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+    if not conns:
+        return  # rosbags reads every connection when given none
+    try:
+        for conn, log_time, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
+    except ReaderError as err:
+        raise DataError(f'bag {str(bag)!r} is malformed: {err}') from err
+
+
+def _decoded(reader: Reader, bag: str | Path, topics: Iterable[str] | None,
+             typestore: Any) -> Iterator[BagMessage]:
+    for topic, msgtype, log_time, raw in _raw(reader, bag, topics):
+        try:
+            msg = typestore.deserialize_cdr(raw, msgtype)
+        except Exception as err:  # rosbags raises assorted errors for truncated CDR
+            raise DataError(f'bag {str(bag)!r}: {topic} message at {log_time} does not '
+                            f'deserialise as {msgtype}: {err!r}') from err
+        yield BagMessage(topic, msgtype, log_time, msg)
+
+
 def iter_serialized(bag: str | Path,
                     topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
     """(topic, msgtype, log_time_ns, raw CDR bytes) in log-time order, optionally filtered."""
     reader = _open(bag)
     try:
-        wanted = None if topics is None else set(topics)
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        if not conns:
-            return  # rosbags reads every connection when given none
-        try:
-            for conn, log_time, raw in reader.messages(connections=conns):
-                yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
-        except ReaderError as err:
-            raise DataError(f'bag {str(bag)!r} is malformed: {err}') from err
+        yield from _raw(reader, bag, topics)
     finally:
         reader.close()
 
@@ -205,14 +221,11 @@ def iter_messages(bag: str | Path, topics: Iterable[str] | None = None,
     Raises:
         DataError: when a message does not deserialise as its connection's type.
     """
-    typestore = _types(types).typestore
-    for topic, msgtype, log_time, raw in iter_serialized(bag, topics):
-        try:
-            msg = typestore.deserialize_cdr(raw, msgtype)
-        except Exception as err:  # rosbags raises assorted errors for truncated CDR
-            raise DataError(f'bag {str(bag)!r}: {topic} message at {log_time} does not '
-                            f'deserialise as {msgtype}: {err!r}') from err
-        yield BagMessage(topic, msgtype, log_time, msg)
+    reader = _open(bag)
+    try:
+        yield from _decoded(reader, bag, topics, _types(types).typestore)
+    finally:
+        reader.close()
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -262,12 +275,17 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
 
     store = StaticTransformStore()
     infos: dict[str, Any] = {}
-    info_topics = [t for t in bag_topics(bag) if t.endswith('/camera_info')]
-    for m in iter_messages(bag, [names.TF_STATIC_TOPIC, *info_topics]):
-        if m.topic == names.TF_STATIC_TOPIC:
-            store.add_tf_message(m.msg)
-        else:
-            infos.setdefault(_camera_of(m.topic), m.msg)
+    reader = _open(bag)
+    try:
+        info_topics = [c.topic for c in reader.connections if c.topic.endswith('/camera_info')]
+        for m in _decoded(reader, bag, [names.TF_STATIC_TOPIC, *info_topics],
+                          _types(None).typestore):
+            if m.topic == names.TF_STATIC_TOPIC:
+                store.add_tf_message(m.msg)
+            elif _camera_of(m.topic) not in infos:
+                infos[_camera_of(m.topic)] = m.msg
+    finally:
+        reader.close()
     from insmapper_ros.data.rigs import AV2_RING_CAMERAS
 
     rank = {c: i for i, c in enumerate(NUSCENES_CAMERAS + AV2_RING_CAMERAS)}
@@ -314,18 +332,6 @@ class BagFrame:
         return image_msg_to_rgb(self.images[camera])
 
 
-def _base_poses(bag: str | Path) -> tuple[np.ndarray, list[np.ndarray]]:
-    from msg_conversions.transform import transform_to_matrix
-
-    stamps, poses = [], []
-    for m in iter_messages(bag, [names.TF_TOPIC]):
-        for t in m.msg.transforms:
-            if t.header.frame_id == names.MAP_FRAME and t.child_frame_id == names.BASE_FRAME:
-                stamps.append(_stamp_ns(t))
-                poses.append(transform_to_matrix(t))
-    return np.asarray(stamps, dtype=np.int64), poses
-
-
 def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: float = 0.06,
                 gt_window_s: float = 0.1) -> Iterator[BagFrame]:
     """Group a bag's images into one set per sample, in time order.
@@ -335,7 +341,9 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     section 3); its images are then consumed. Each set is matched to the ground truth whose
     stamp lies in ``[earliest - gt_window_s, latest]`` (nuScenes: the LIDAR_TOP sample time
     7-49 ms before the images), closest first; each ground truth goes to one set only, the first
-    in time (with 12 Hz sweeps the next set is also within the window).
+    in time (with 12 Hz sweeps the next set is also within the window). One pass in log order:
+    a sample's ground truth and ``/tf`` must be logged no later than its last image, as the
+    converters write them.
 
     Args:
         bag: bag directory.
@@ -346,20 +354,45 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     Raises:
         DataError: when the bag has no image topics (or none of ``cameras``).
     """
-    image_topics = [t for t in bag_topics(bag) if _is_image_topic(t)]
+    from msg_conversions.map_elements import msg_to_elements
+    from msg_conversions.transform import transform_to_matrix
+
+    reader = _open(bag)
+    try:
+        yield from _group_frames(reader, bag, cameras, slop_s, gt_window_s,
+                                 msg_to_elements, transform_to_matrix)
+    finally:
+        reader.close()
+
+
+def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None,
+                  slop_s: float, gt_window_s: float, msg_to_elements: Any,
+                  transform_to_matrix: Any) -> Iterator[BagFrame]:
+    """One pass in log order; ground truth and /tf precede the images of their sample."""
+    all_topics = [c.topic for c in reader.connections]
+    image_topics = [t for t in all_topics if _is_image_topic(t)]
     wanted = set(cameras) if cameras is not None else {_camera_of(t) for t in image_topics}
     image_topics = [t for t in image_topics if _camera_of(t) in wanted]
     if not image_topics or {_camera_of(t) for t in image_topics} != wanted:
         raise DataError(f'bag {str(bag)!r} lacks image topics for cameras {sorted(wanted)}; '
                         f'has {image_topics}')
-    gt = read_ground_truth(bag)
-    gt_stamps = np.array(sorted(gt), dtype=np.int64)
-    pose_stamps, poses = _base_poses(bag)
     slop_ns, window_ns = int(slop_s * 1e9), int(gt_window_s * 1e9)
-
+    gt: dict[int, list[MapElement]] = {}
+    pose_stamps: list[int] = []
+    poses: list[np.ndarray] = []
     latest: dict[str, tuple[int, Any]] = {}
     claimed: set[int] = set()
-    for m in iter_messages(bag, image_topics):
+    topics = [*image_topics, names.GT_ELEMENTS_TOPIC, names.TF_TOPIC]
+    for m in _decoded(reader, bag, topics, _types(None).typestore):
+        if m.topic == names.GT_ELEMENTS_TOPIC:
+            gt[_stamp_ns(m.msg)] = msg_to_elements(m.msg)
+            continue
+        if m.topic == names.TF_TOPIC:
+            for t in m.msg.transforms:
+                if (t.header.frame_id, t.child_frame_id) == (names.MAP_FRAME, names.BASE_FRAME):
+                    pose_stamps.append(_stamp_ns(t))
+                    poses.append(transform_to_matrix(t))
+            continue
         latest[_camera_of(m.topic)] = (_stamp_ns(m.msg), m.msg)
         if len(latest) < len(wanted):
             continue
@@ -367,17 +400,14 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
         if max(stamps) - min(stamps) > slop_ns:
             continue
         stamp = min(stamps)
-        matched = None
-        if len(gt_stamps):
-            near = gt_stamps[(gt_stamps >= stamp - window_ns) & (gt_stamps <= max(stamps))]
-            near = [int(g) for g in near if int(g) not in claimed]
-            if near:
-                matched = min(near, key=lambda g: abs(g - stamp))
-                claimed.add(matched)
-        stamp = matched if matched is not None else stamp
+        near = [g for g in gt if stamp - window_ns <= g <= max(stamps) and g not in claimed]
+        matched = min(near, key=lambda g: abs(g - stamp)) if near else None
+        if matched is not None:
+            claimed.add(matched)
+            stamp = matched
         pose = None
-        if len(pose_stamps):
-            pose = poses[int(np.argmin(np.abs(pose_stamps - stamp)))]
+        if pose_stamps:
+            pose = poses[int(np.argmin(np.abs(np.asarray(pose_stamps) - stamp)))]
         yield BagFrame(stamp, {c: msg for c, (_, msg) in latest.items()},
                        {c: s for c, (s, _) in latest.items()}, pose,
                        gt.get(matched) if matched is not None else None)

@@ -61,7 +61,7 @@ def converted(tmp_path_factory):
 
 def test_layout_stamps_bytes_and_poses(converted):
     log, bag, out = converted
-    assert '0 skipped' in out
+    assert ' 0 skipped,' in out
     topics = bag_topics(bag)
     for cam in AV2_RING_CAMERAS:
         assert topics[f'/cameras/{cam}/image_rect/compressed'].count == 4  # 1.6 s at 2 Hz
@@ -116,7 +116,7 @@ def test_all_images_missing_and_corrupt(tmp_path):
     rear = sorted((log / 'sensors' / 'cameras' / 'ring_rear_left').glob('*.jpg'))[0]
     rear.write_bytes(b'\xff\xd8 not really a jpeg')
     code, out, _ = _run([str(log), '--out', str(tmp_path / 'b'), '--quiet'])
-    assert code == 0 and '2 skipped' in out
+    assert code == 0 and ' 2 skipped,' in out
     assert 'ring_side_left: no image within' in out and rear.name in out
     topics = bag_topics(tmp_path / 'b' / log.name)
     assert topics['/cameras/ring_side_left/image_rect/compressed'].count == 2

@@ -44,7 +44,7 @@ def converted(tmp_path_factory):
 
 def test_every_topic_type_and_qos(converted):
     root, out = converted
-    assert 'scene-0001' in out and 'scene-0002' in out and '0 skipped' in out
+    assert 'scene-0001' in out and 'scene-0002' in out and ' 0 skipped,' in out
     topics = bag_topics(root / 'bags' / 'scene-0001')
     want = {'/tf_static': 'tf2_msgs/msg/TFMessage', '/tf': 'tf2_msgs/msg/TFMessage',
             '/ground_truth/map_elements': 'insmapper_msgs/msg/MapElementArray',
@@ -150,7 +150,7 @@ def test_scene_selection_and_sweeps(tmp_path, converted):
     topics = bag_topics(tmp_path / 'scene-0002')
     assert topics['/cameras/cam_front/image_rect/compressed'].count == 3 + 2  # + sweeps
     assert '/ground_truth/map_elements' not in topics
-    assert '5 images' not in out and '30 images' in out
+    assert ', 30 images, ' in out  # 5 per camera (3 keyframes + 2 sweeps)
 
 
 def test_bad_inputs(tmp_path, converted):
@@ -177,7 +177,7 @@ def test_corrupt_image_is_counted_or_fatal_with_strict(tmp_path):
     victim = sorted((data / 'samples' / 'CAM_BACK').glob('*.jpg'))[0]
     victim.write_bytes(victim.read_bytes()[:300])  # truncated
     code, out, _ = _run(['--dataroot', str(data), '--out', str(tmp_path / 'b'), '--quiet'])
-    assert code == 0 and '1 skipped' in out and victim.name in out
+    assert code == 0 and ' 1 skipped,' in out and victim.name in out
     topics = bag_topics(tmp_path / 'b' / 'scene-0001')
     assert topics['/cameras/cam_back/image_rect/compressed'].count == 1
     assert topics['/cameras/cam_back/camera_info'].count == 1
