@@ -133,7 +133,7 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         yellow_rgb=_jitter(rng, np.array([225.0, rng.uniform(160.0, 195.0), 45.0]), 0.06),
         paint_width_m=rng.uniform(0.11, 0.2),
         paint_wear=rng.uniform(0.0, 0.5),
-        double_gap_m=rng.uniform(0.1, 0.2),
+        double_gap_m=rng.uniform(0.12, 0.25),
         zebra_bar_m=rng.uniform(0.4, 0.6),
         zebra_gap_m=rng.uniform(0.4, 0.8),
         shadow_strength=rng.uniform(0.0, 0.5) if rng.random() < 0.6 else 0.0,

@@ -144,30 +144,45 @@ def _fixed(points_px: np.ndarray) -> np.ndarray:
     return np.round(points_px * (1 << _SHIFT)).astype(np.int32)
 
 
+def _stroke_outline(points: np.ndarray, width_m: float) -> np.ndarray:
+    """Closed outline (2N, 2) of a stroke of the given width along an (N, 2) polyline."""
+    return np.concatenate([offset_polyline(points, 0.5 * width_m),
+                           offset_polyline(points, -0.5 * width_m)[::-1]])
+
+
 def _draw_dividers(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
                    scene_seed: int, alpha: np.ndarray, colour: np.ndarray) -> None:
-    """Draw every divider's strokes into the paint alpha and colour layers (in place)."""
+    """Draw every divider's strokes into the paint alpha and colour layers (in place).
+
+    Strokes are filled outlines rather than thick cv2 lines: cv2 rounds line thickness to odd
+    pixel counts and adds round caps, while an outline keeps the paint width to the sub-pixel
+    and gives dashes their square ends.
+    """
     res = texture.resolution_m
-    thickness = max(1, round(style.paint_width_m / res))
-    half_spacing = 0.5 * (style.paint_width_m + style.double_gap_m)
+    width = style.paint_width_m
+    half_spacing = 0.5 * (width + style.double_gap_m)
+    margin = 2.0 * (width + style.double_gap_m) / res
     for line in vector_map.dividers:
         pts = clean_polyline(line.points)
-        if len(pts) < 2 or not _in_view(texture.map_to_pixel(pts), alpha.shape, 2 * thickness):
+        if len(pts) < 2 or not _in_view(texture.map_to_pixel(pts), alpha.shape, margin):
             continue
         strokes = ([offset_polyline(pts, half_spacing), offset_polyline(pts, -half_spacing)]
                    if line.double else [pts])
         if line.style == 'dashed':
             dash, gap, phase = dash_pattern(pts, scene_seed)
             strokes = [d for s in strokes for d in dash_segments(s, dash, gap, phase)]
+        strokes = [s for s in strokes if len(s) >= 2]
         if not strokes:
             continue
-        rgb = style.yellow_rgb if line.color == 'yellow' else style.white_rgb
-        polys = [_fixed(texture.map_to_pixel(s)) for s in strokes]
-        cv2.polylines(alpha, polys, False, 255, thickness, cv2.LINE_AA, _SHIFT)
+        rgb = tuple(float(c) for c in (style.yellow_rgb if line.color == 'yellow'
+                                       else style.white_rgb))
+        outlines = [_fixed(texture.map_to_pixel(_stroke_outline(s, width))) for s in strokes]
+        cv2.fillPoly(alpha, outlines, 255, cv2.LINE_AA, _SHIFT)
         # The colour layer is drawn wider than the alpha so the anti-aliased fringe of the
         # alpha never blends towards the layer's unpainted black.
-        cv2.polylines(colour, polys, False, tuple(float(c) for c in rgb), thickness + 2,
-                      cv2.LINE_8, _SHIFT)
+        centres = [_fixed(texture.map_to_pixel(s)) for s in strokes]
+        cv2.polylines(colour, centres, False, rgb, max(1, round(width / res)) + 2, cv2.LINE_8,
+                      _SHIFT)
 
 
 def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,

@@ -60,7 +60,9 @@ def road_map():
 
 @pytest.fixture(scope='module')
 def front_renderer():
-    return Renderer(Rig('front', (camera('cam_front'),)), max_distance_m=30.0)
+    # 640 px wide: 0.11-0.2 m paint is 3-5 px wide at 10 m, 2-3 px at 17 m.
+    return Renderer(Rig('front', (camera('cam_front', width=640, height=360),)),
+                    max_distance_m=30.0)
 
 
 def project(cam, map_from_base, points_map):
@@ -80,25 +82,28 @@ def samples(ys, xs, z=0.0):
 
 def pixel_values(image, cam, pose, points):
     uv, ok = project(cam, pose, points)
-    assert ok.mean() > 0.9, 'test points should be in view'
-    return image[uv[ok, 1], uv[ok, 0]].astype(float)
-
-
-def road_reference(image, cam, pose, points):
-    """Per point: median brightness of its image row over the road between the edge lines."""
-    uv, ok = project(cam, pose, points)
     assert ok.all(), 'test points should be in view'
-    left, _ = project(cam, pose, np.column_stack([points[:, 0], np.full(len(points), 6.0),
-                                                  points[:, 2]]))
-    right, _ = project(cam, pose, np.column_stack([points[:, 0], np.full(len(points), -5.25),
-                                                   points[:, 2]]))
-    brightness = image.astype(float).mean(axis=2)
-    return np.array([np.median(brightness[v, max(lo, 0):min(hi, cam.width)])
-                     for v, lo, hi in zip(uv[:, 1], left[:, 0], right[:, 0], strict=True)])
+    return image[uv[:, 1], uv[:, 0]].astype(float)
+
+
+def road_reference(image, cam, pose, points, ground=None):
+    """Per point: brightness of the road 0.6 m to either side (same lighting, shadow, haze)."""
+    sides = []
+    for dy in (-0.6, 0.6):
+        beside = points + [0.0, dy, 0.0]
+        if ground is not None:
+            beside[:, 2] = ground(beside[:, :2])
+        sides.append(pixel_values(image, cam, pose, beside).mean(axis=1))
+    return np.maximum(*sides)
+
+
+def brighter(values, reference):
+    """Paint criterion: clearly brighter than the road beside it, in dark frames too."""
+    return values > 1.15 * reference + 8.0
 
 
 def paint_and_asphalt(image, cam, pose, ground=None):
-    xs = np.arange(10.0, 18.0, 0.5)
+    xs = np.arange(11.0, 18.0, 0.5)
     sets = {}
     for name, ys in (('white', SOLID_WHITE_Y), ('yellow', SOLID_YELLOW_Y),
                      ('asphalt', ASPHALT_Y)):
@@ -106,11 +111,11 @@ def paint_and_asphalt(image, cam, pose, ground=None):
         if ground is not None:
             points[:, 2] = ground(points[:, :2])
         sets[name] = (pixel_values(image, cam, pose, points),
-                      road_reference(image, cam, pose, points))
+                      road_reference(image, cam, pose, points, ground))
     return sets
 
 
-@pytest.mark.parametrize('seed', [0, 1, 2, 3, 4, 5])
+@pytest.mark.parametrize('seed', range(8))
 def test_projected_dividers_land_on_paint_and_lanes_on_asphalt(road_map, front_renderer, seed):
     pose = np.eye(4)
     cam = front_renderer.rig.cameras[0]
@@ -119,11 +124,11 @@ def test_projected_dividers_land_on_paint_and_lanes_on_asphalt(road_map, front_r
     white, white_ref = sets['white']
     yellow, yellow_ref = sets['yellow']
     asphalt, asphalt_ref = sets['asphalt']
-    assert np.mean(white.mean(axis=1) > white_ref + 20) > 0.9
-    assert np.mean(white.min(axis=1) > white_ref + 10) > 0.9  # white: every channel bright
-    assert np.mean(yellow[:, 0] > yellow_ref + 20) > 0.9
-    assert np.mean(yellow[:, 0] - yellow[:, 2] > 30) > 0.9  # yellow: red well above blue
-    assert np.mean(asphalt.mean(axis=1) > asphalt_ref + 20) < 0.05
+    assert np.mean(brighter(white.mean(axis=1), white_ref)) > 0.9
+    assert np.mean(white[:, 2] > white_ref + 8) > 0.9  # white, not yellow: blue is bright too
+    assert np.mean(brighter(yellow[:, 0], yellow_ref)) > 0.9
+    assert np.mean(yellow[:, 0] - yellow[:, 2] > 20) > 0.9  # yellow: red well above blue
+    assert np.mean(brighter(asphalt.mean(axis=1), asphalt_ref)) < 0.05
 
 
 def test_sloped_ground_height_keeps_paint_registered(road_map):
@@ -132,20 +137,21 @@ def test_sloped_ground_height_keeps_paint_registered(road_map):
     def ground(xy):
         return 2.0 + slope * xy[:, 0]
 
-    renderer = Renderer(Rig('front', (camera('cam_front'),)), max_distance_m=30.0)
+    renderer = Renderer(Rig('front', (camera('cam_front', width=640, height=360),)),
+                        max_distance_m=30.0)
     cam = renderer.rig.cameras[0]
     pose = make_transform(np.eye(3), [0.0, 0.0, 2.0])  # base_link on the ground at x = 0
     (image,) = renderer.render(road_map, pose, seed=5, ground_height=ground)
     sets = paint_and_asphalt(image, cam, pose, ground)
     white, white_ref = sets['white']
     asphalt, asphalt_ref = sets['asphalt']
-    assert np.mean(white.mean(axis=1) > white_ref + 20) > 0.9
-    assert np.mean(asphalt.mean(axis=1) > asphalt_ref + 20) < 0.05
+    assert np.mean(brighter(white.mean(axis=1), white_ref)) > 0.9
+    assert np.mean(brighter(asphalt.mean(axis=1), asphalt_ref)) < 0.05
     # Rendered as flat ground at the ego's height instead, the far paint would be elsewhere:
     # the same points projected without their slope height miss it.
     far = samples(SOLID_WHITE_Y, np.arange(14.0, 18.0, 0.5), z=2.0)
     flat_values = pixel_values(image, cam, pose, far).mean(axis=1)
-    assert np.mean(flat_values > road_reference(image, cam, pose, far) + 20) < 0.5
+    assert np.mean(brighter(flat_values, road_reference(image, cam, pose, far))) < 0.3
 
 
 def test_constant_ground_height_equals_shifted_flat_ground(road_map, front_renderer):
@@ -184,15 +190,16 @@ def test_image_shape_and_dtype_per_camera(road_map):
     assert all(im.dtype == np.uint8 for im in images)
 
 
-@pytest.mark.parametrize('seed', [0, 1, 2])
+@pytest.mark.parametrize('seed', range(4))
 def test_sky_above_horizon_ground_below(road_map, seed):
     cam = camera('cam_front', width=160, height=160, fov_deg=90.0)  # rows span +-45 degrees
     (image,) = Renderer(Rig('front', (cam,)), max_distance_m=30.0).render(
         road_map, np.eye(4), seed=seed)
     above = image[:60].reshape(-1, 3).astype(float)  # > 14 degrees above the horizon row 80
     below = image[-40:].reshape(-1, 3).astype(float)  # the road just ahead
-    assert np.mean(above[:, 2] > above[:, 0] + 10) > 0.95  # blue sky
-    assert np.mean(np.abs(below[:, 2] - below[:, 0]) < 25) > 0.8  # grey road (and paint)
+    blue_above, blue_below = above[:, 2] - above[:, 0], below[:, 2] - below[:, 0]
+    assert np.mean(blue_above > 10) > 0.95  # blue sky
+    assert np.median(blue_below) < np.median(blue_above) - 20  # grey road, not sky
 
 
 def test_camera_looking_at_nothing_renders(road_map):
@@ -208,7 +215,7 @@ def test_camera_looking_at_nothing_renders(road_map):
 def test_camera_under_the_ground_renders_sky_only(road_map, front_renderer):
     below = make_transform(np.eye(3), [0.0, 0.0, -10.0])
     (image,) = front_renderer.render(road_map, below, seed=0)
-    assert image.shape == (180, 320, 3)
+    assert image.shape == (360, 640, 3)
     pixels = image.reshape(-1, 3).astype(float)
     assert np.mean(pixels[:, 2] >= pixels[:, 0]) > 0.5
 
