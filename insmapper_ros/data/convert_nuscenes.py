@@ -17,6 +17,7 @@ a missing version folder or table, an unknown scene or a missing map expansion i
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -47,6 +48,21 @@ def _scene_image(image: CameraImage) -> SceneImage:
                       file_reader(image.path), str(image.path))
 
 
+def _ground_truth_builder(dataroot: str, location: str):
+    """One builder per map file: a city's map expansion takes seconds to load and split."""
+    path = Path(dataroot) / 'maps' / 'expansion' / f'{location}.json'
+    stat = path.stat() if path.is_file() else None
+    version = (stat.st_mtime_ns, stat.st_size) if stat else None
+    return _cached_builder(dataroot, location, version)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_builder(dataroot: str, location: str, version: tuple | None):
+    from insmapper_ros.data.ground_truth import GroundTruthBuilder
+
+    return GroundTruthBuilder(load_nuscenes_map(dataroot, location))
+
+
 def convert_scene(nusc, scene_name: str, out_bag: Path, *, sweeps: bool = False,
                   ground_truth: bool = True, strict: bool = False, overwrite: bool = False,
                   progress: Callable[[int], None] | None = None) -> SceneSummary:
@@ -62,10 +78,7 @@ def convert_scene(nusc, scene_name: str, out_bag: Path, *, sweeps: bool = False,
     rig = Rig(f'nuscenes-{scene_name}', tuple(im.camera_model for im in samples[0].images))
     gt = None
     if ground_truth:
-        from insmapper_ros.data.ground_truth import GroundTruthBuilder
-
-        builder = GroundTruthBuilder(load_nuscenes_map(nusc.dataroot,
-                                                       scene_location(nusc, scene)))
+        builder = _ground_truth_builder(str(nusc.dataroot), scene_location(nusc, scene))
 
         def gt(map_from_base):
             return builder.build(map_from_base, n_points=None)
