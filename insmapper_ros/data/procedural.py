@@ -88,11 +88,14 @@ def _straight_layout(rng: np.random.Generator, drive_m: float, curved: bool) -> 
 
 
 def _add_road(rng: np.random.Generator, layout: _Layout, road: Road, junction_start: bool,
-              junction_end: bool) -> tuple[list[list[str]], list[list[str]]]:
+              junction_end: bool) -> tuple[list[list[str]], list[list[str]], dict[bool, str]]:
     """Add a road's surface, paint and lanes; junction ends get crossings and a paint gap.
 
+    On roads with a median, junction ends usually get a left-turn pocket lane.
+
     Returns:
-        (forward_ids, backward_ids) of :meth:`Road.lanes`.
+        (forward_ids, backward_ids) of :meth:`Road.lanes` and the pocket lane id per junction
+        end (key: ``at_start``).
     """
     s0, s1 = 0.0, road.length
     if junction_start:
@@ -111,9 +114,34 @@ def _add_road(rng: np.random.Generator, layout: _Layout, road: Road, junction_st
     if rng.random() < 0.6:
         layout.drivable.extend(road.driveways(rng))
     layout.dividers.extend(road.markings(s0=s0, s1=s1))
-    lanes, fwd, bwd = road.lanes(segment_breaks(rng, road.length))
+    breaks = segment_breaks(rng, road.length)
+    pockets = {}
+    spec = road.spec
+    for at_start, wanted, n_in in ((True, junction_start, spec.n_backward),
+                                   (False, junction_end, spec.n_forward)):
+        length, taper = float(rng.uniform(20.0, 40.0)), float(rng.uniform(8.0, 15.0))
+        if (wanted and spec.median_m > 0 and n_in > 0 and rng.random() < 0.8
+                and length + taper < road.length / 2 - 5.0):
+            pockets[at_start] = road.pocket(at_start, length, taper)
+            breaks = np.unique(np.append(breaks, pockets[at_start][0]))
+    lanes, fwd, bwd = road.lanes(breaks)
     layout.add_lanes(lanes)
-    return fwd, bwd
+    pocket_ids = {at_start: _link_pocket(layout, road, at_start, path, bwd if at_start else fwd)
+                  for at_start, (_, path) in pockets.items()}
+    return fwd, bwd, pocket_ids
+
+
+def _link_pocket(layout: _Layout, road: Road, at_start: bool, path: np.ndarray,
+                 entering: list[list[str]]) -> str:
+    """Add a pocket lane branching off the segment of entering lane 0 that ends at its start."""
+    branch_from = min(entering[0],
+                      key=lambda i: np.linalg.norm(layout.lanes[i].centerline[-1] - path[0]))
+    pid = f'{road.name}_pocket_{"start" if at_start else "end"}'
+    layout.lanes[pid] = Lane(id=pid, centerline=resample_by_spacing(path, 1.0),
+                             predecessors=(branch_from,))
+    lane = layout.lanes[branch_from]
+    layout.lanes[branch_from] = dataclasses.replace(lane, successors=lane.successors + (pid,))
+    return pid
 
 
 def _junction_layout(rng: np.random.Generator, n_arms: int, drive_m: float) -> _Layout:
@@ -140,8 +168,8 @@ def _junction_layout(rng: np.random.Generator, n_arms: int, drive_m: float) -> _
         ref = reference_curve(rng, r0 * u, float(angle), arm_length_m, bend,
                               straight_start_m=25.0)
         road = Road(f'arm{i}', ref, spec)
-        fwd, bwd = _add_road(rng, layout, road, junction_start=True, junction_end=False)
-        arms.append(Arm(road, fwd, bwd))
+        fwd, bwd, pockets = _add_road(rng, layout, road, junction_start=True, junction_end=False)
+        arms.append(Arm(road, fwd, bwd, pocket_id=pockets.get(True)))
     layout.drivable.append(junction_core(arms))
     connect_junction('j0', arms, layout.lanes)
     layout.starts = [ids[0] for arm in arms for ids in arm.backward_ids]
@@ -175,17 +203,20 @@ def _corridor_layout(rng: np.random.Generator, drive_m: float) -> _Layout:
     middle = Road('mid', middle_ref, main)
     east = Road('east', reference_curve(rng, centers[1] + [radii[1], 0.0], 0.0, arm_length_m,
                                         _maybe_bend(rng), straight_start_m=25.0), main)
-    junctions = [[Arm(west, *_add_road(rng, layout, west, True, False))],
-                 [Arm(east, *_add_road(rng, layout, east, True, False))]]
-    mid_fwd, mid_bwd = _add_road(rng, layout, middle, True, True)
-    junctions[0].append(Arm(middle, mid_fwd, mid_bwd, at_start=True))
-    junctions[1].append(Arm(middle, mid_fwd, mid_bwd, at_start=False))
+    junctions: list[list[Arm]] = [[], []]
+    for j, road in enumerate((west, east)):
+        fwd, bwd, pockets = _add_road(rng, layout, road, True, False)
+        junctions[j].append(Arm(road, fwd, bwd, pocket_id=pockets.get(True)))
+    mid_fwd, mid_bwd, pockets = _add_road(rng, layout, middle, True, True)
+    junctions[0].append(Arm(middle, mid_fwd, mid_bwd, True, pockets.get(True)))
+    junctions[1].append(Arm(middle, mid_fwd, mid_bwd, False, pockets.get(False)))
     for j in range(2):
         for k, (angle, spec) in enumerate(zip(sides[j], side_specs[j], strict=True)):
             u = np.array([np.cos(angle), np.sin(angle)])
             road = Road(f'side{j}{k}', reference_curve(rng, centers[j] + radii[j] * u,
                                                        float(angle), arm_length_m, None), spec)
-            junctions[j].append(Arm(road, *_add_road(rng, layout, road, True, False)))
+            fwd, bwd, pockets = _add_road(rng, layout, road, True, False)
+            junctions[j].append(Arm(road, fwd, bwd, pocket_id=pockets.get(True)))
         layout.drivable.append(junction_core(junctions[j]))
         connect_junction(f'j{j}', junctions[j], layout.lanes)
     layout.starts = [ids[0] for arm in (junctions[0][0], junctions[1][0])

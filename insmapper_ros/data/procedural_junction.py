@@ -26,12 +26,15 @@ class Arm:
         forward_ids: lane segment ids of each forward lane in driving order.
         backward_ids: the same for the backward lanes.
         at_start: True when the junction is at the road's s = 0 end.
+        pocket_id: id of the left-turn pocket lane entering the junction, if any; it takes
+            over the left turn from entering lane 0.
     """
 
     road: Road
     forward_ids: list[list[str]]
     backward_ids: list[list[str]]
     at_start: bool = True
+    pocket_id: str | None = None
 
     @property
     def s(self) -> float:
@@ -124,8 +127,8 @@ def connect_junction(name: str, arms: list[Arm], lanes: dict[str, Lane]) -> None
 
     Straight through (|turn| < 45 deg) every entering lane k goes to leaving lane
     min(k, n_out - 1); a right turn goes from the right-most lane to the right-most lane, a
-    left turn from the left-most to the left-most; no U-turns. The entering and leaving lanes
-    get the connectors as successors / predecessors.
+    left turn from the left-most (or the arm's left-turn pocket) to the left-most; no U-turns.
+    The entering and leaving lanes get the connectors as successors / predecessors.
     """
     succ: dict[str, list[str]] = defaultdict(list)
     pred: dict[str, list[str]] = defaultdict(list)
@@ -142,10 +145,12 @@ def connect_junction(name: str, arms: list[Arm], lanes: dict[str, Lane]) -> None
             else:
                 pairs = [(0, 0)]
             for k, m in pairs:
-                line = bezier(arm_in.in_point(k), -arm_in.outward, arm_out.out_point(m),
-                              arm_out.outward)
+                start, in_id = arm_in.in_point(k), arm_in.in_id(k)
+                if turn > np.radians(45) and arm_in.pocket_id is not None:
+                    start, in_id = arm_in.road.point(arm_in.s, 0.0), arm_in.pocket_id
+                line = bezier(start, -arm_in.outward, arm_out.out_point(m), arm_out.outward)
                 cid = f'{name}_conn_{i}{k}_{j}{m}'
-                in_id, out_id = arm_in.in_id(k), arm_out.out_id(m)
+                out_id = arm_out.out_id(m)
                 lanes[cid] = Lane(id=cid,
                                   centerline=resample_by_spacing(line, LANE_POINT_SPACING_M),
                                   successors=(out_id,), predecessors=(in_id,))

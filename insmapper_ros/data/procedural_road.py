@@ -7,6 +7,7 @@ on the right: ``n_forward`` lanes lie to the right of the reference curve and ru
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,8 @@ class RoadSpec:
         bike_lanes: with edge lines, every verge of at least ``BIKE_LANE_MIN_M`` is a bike lane
             (a lane of the graph, as Argoverse 2 maps bike lanes) running with the traffic
             next to it; bike lanes end at junctions.
+        median_m: painted median between the directions (two yellow lines), metres; next to a
+            junction it holds a left-turn pocket lane (:meth:`Road.pocket`).
     """
 
     n_forward: int
@@ -47,22 +50,23 @@ class RoadSpec:
     lane_marking: str = 'dashed'
     edge_lines: bool = False
     bike_lanes: bool = False
+    median_m: float = 0.0
 
     @property
     def right_edge_m(self) -> float:
         """Offset of the right kerb (negative), metres."""
-        return -(self.n_forward * self.lane_width_m + self.shoulder_right_m)
+        return -(self.median_m / 2 + self.n_forward * self.lane_width_m + self.shoulder_right_m)
 
     @property
     def left_edge_m(self) -> float:
         """Offset of the left kerb (positive), metres."""
-        return self.n_backward * self.lane_width_m + self.shoulder_left_m
+        return self.median_m / 2 + self.n_backward * self.lane_width_m + self.shoulder_left_m
 
     def reversed(self) -> RoadSpec:
         """The same road seen from its other end."""
-        return RoadSpec(self.n_backward, self.n_forward, self.lane_width_m,
-                        self.shoulder_left_m, self.shoulder_right_m, self.center_marking,
-                        self.lane_marking, self.edge_lines, self.bike_lanes)
+        return dataclasses.replace(self, n_forward=self.n_backward, n_backward=self.n_forward,
+                                   shoulder_right_m=self.shoulder_left_m,
+                                   shoulder_left_m=self.shoulder_right_m)
 
 
 def sample_spec(rng: np.random.Generator, one_way_p: float = 0.0) -> RoadSpec:
@@ -80,7 +84,9 @@ def sample_spec(rng: np.random.Generator, one_way_p: float = 0.0) -> RoadSpec:
                     center_marking=center,
                     lane_marking='dashed' if rng.random() < 0.85 else 'solid',
                     edge_lines=edge_lines,
-                    bike_lanes=edge_lines and bool(rng.random() < 0.5))
+                    bike_lanes=edge_lines and bool(rng.random() < 0.5),
+                    median_m=float(rng.uniform(2.8, 3.6)) if n_bwd and rng.random() < 0.25
+                    else 0.0)
 
 
 def reference_curve(rng: np.random.Generator, start: np.ndarray, heading: float,
@@ -171,11 +177,40 @@ class Road:
 
     def forward_offset(self, k: int) -> float:
         """Lateral offset of forward lane k (0 next to the centre line)."""
-        return -(k + 0.5) * self.spec.lane_width_m
+        return -(self.spec.median_m / 2 + (k + 0.5) * self.spec.lane_width_m)
 
     def backward_offset(self, k: int) -> float:
         """Lateral offset of backward lane k (0 next to the centre line)."""
-        return (k + 0.5) * self.spec.lane_width_m
+        return self.spec.median_m / 2 + (k + 0.5) * self.spec.lane_width_m
+
+    def pocket(self, at_start: bool, length_m: float, taper_m: float,
+               ) -> tuple[float, np.ndarray]:
+        """A left-turn pocket in the median before the junction at one road end.
+
+        It branches off entering lane 0 at ``length_m + taper_m`` from the end, shifts into
+        the median over ``taper_m`` and runs along the median centre (offset 0) to the end.
+
+        Args:
+            at_start: the junction is at s = 0 (entering lanes are the backward lanes) or at
+                the road's end (the forward lanes).
+            length_m: length of the full-width pocket, metres.
+            taper_m: length of the shift from lane 0 into the median, metres.
+
+        Returns:
+            (branch arc length, (N, 2) centre path in driving order).
+        """
+        n = int((length_m + taper_m) / 0.5) + 2
+        if at_start:
+            s_branch, lane0 = length_m + taper_m, self.backward_offset(0)
+            s = np.linspace(s_branch, 0.0, n)
+        else:
+            s_branch, lane0 = self.length - length_m - taper_m, self.forward_offset(0)
+            s = np.linspace(s_branch, self.length, n)
+        x = np.clip(np.abs(s - s_branch) / taper_m, 0.0, 1.0)
+        offset = lane0 * (1.0 - x * x * (3.0 - 2.0 * x))  # smoothstep from lane 0 to 0
+        normal = self._interp(self.normal, s)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        return s_branch, self._interp(self.reference, s) + offset[:, None] * normal
 
     def drivable_area(self) -> np.ndarray:
         """(N, 2) polygon ring (not closed) of the paved surface kerb to kerb."""
@@ -232,19 +267,22 @@ class Road:
         spec = self.spec
         s1 = self.length if s1 is None else s1
         lines: list[tuple[float, str, str, bool]] = []  # offset, style, colour, double
-        if spec.n_forward > 0 and spec.n_backward > 0 and spec.center_marking != 'none':
+        half = spec.median_m / 2
+        if spec.median_m > 0:
+            lines += [(-half, 'solid', 'yellow', False), (half, 'solid', 'yellow', False)]
+        elif spec.n_forward > 0 and spec.n_backward > 0 and spec.center_marking != 'none':
             style = 'dashed' if spec.center_marking == 'dashed_yellow' else 'solid'
             lines.append((0.0, style, 'yellow', spec.center_marking == 'double_yellow'))
         w = spec.lane_width_m
         for k in range(1, spec.n_forward):
-            lines.append((-k * w, spec.lane_marking, 'white', False))
+            lines.append((-half - k * w, spec.lane_marking, 'white', False))
         for k in range(1, spec.n_backward):
-            lines.append((k * w, spec.lane_marking, 'white', False))
+            lines.append((half + k * w, spec.lane_marking, 'white', False))
         if spec.edge_lines:
             if spec.n_forward > 0:
-                lines.append((-spec.n_forward * w, 'solid', 'white', False))
+                lines.append((-half - spec.n_forward * w, 'solid', 'white', False))
             if spec.n_backward > 0:
-                lines.append((spec.n_backward * w, 'solid', 'white', False))
+                lines.append((half + spec.n_backward * w, 'solid', 'white', False))
         out = []
         for a, b in self._paint_intervals(s0, s1):
             for offset, style, color, double in lines:

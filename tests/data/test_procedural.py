@@ -138,3 +138,20 @@ def test_wide_verges_with_edge_lines_carry_bike_lanes():
     assert bike[0].successors == (bike[1].id,)
     plain = Road('r', road.reference, dataclasses.replace(spec, bike_lanes=False))
     assert not [lane for lane in plain.lanes(np.array([0.0, 100.0]))[0] if 'bike' in lane.id]
+
+
+def test_left_turn_pockets_branch_off_lane_zero_and_turn_left():
+    worlds = (generate_world(s, RIG, num_poses=2) for s in range(60))
+    world = next(w for w in worlds if any('pocket' in lane.id for lane in w.vector_map.lanes))
+    lanes = {lane.id: lane for lane in world.vector_map.lanes}
+    for pocket in (lane for lane in lanes.values() if 'pocket' in lane.id):
+        (parent,) = pocket.predecessors
+        assert pocket.id in lanes[parent].successors and len(lanes[parent].successors) == 2
+        np.testing.assert_allclose(pocket.centerline[0], lanes[parent].centerline[-1],
+                                   atol=1e-6)
+        (turn,) = pocket.successors
+        path = lanes[turn].centerline
+        heading_in = pocket.centerline[-1] - pocket.centerline[-3]
+        heading_out = path[-1] - path[-3]
+        cross = heading_in[0] * heading_out[1] - heading_in[1] * heading_out[0]
+        assert cross > 0, 'the pocket feeds a left turn'
