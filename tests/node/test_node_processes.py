@@ -87,7 +87,7 @@ def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
     assert replay.returncode == 0, replay.stdout + replay.stderr + node_log
     assert f'{FRAMES} synchronised sets' in replay.stdout
     assert 'missing 0' in replay.stdout
-    assert code == 0, node_log
+    assert code == 0 and 'Traceback' not in node_log, node_log  # clean SIGTERM shutdown
     assert 'FRESH WEIGHTS' in node_log
 
     elements = [m.msg for m in iter_messages(out_bag, ['/insmapper_node/map_elements'])]
@@ -114,21 +114,6 @@ def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
     values = {kv.key: kv.value for kv in inference[-1].values}
     assert values['model_device'] == 'cpu'
     assert 'FRESH WEIGHTS' in values['model']
-
-
-def test_sigint_stops_the_node_cleanly(tmp_path, ros_env):
-    node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
-    deadline = time.monotonic() + 60
-    lines = []
-    while time.monotonic() < deadline:
-        line = node.stdout.readline()
-        lines.append(line)
-        if 'waiting for' in line or not line:
-            break
-    assert any('waiting for' in line for line in lines), ''.join(lines)
-    code, out = stop(node, signal.SIGINT)
-    assert code == 0, out
-    assert 'Traceback' not in out
 
 
 def test_model_that_fails_to_load_stops_with_one_message(tmp_path, ros_env):
@@ -205,7 +190,7 @@ def test_paced_replay_publishes_clock_and_keeps_log_time_pace(tmp_path, ros_env)
     finally:
         code, node_log = stop(node, signal.SIGINT)
     assert replay.returncode == 0, replay.stdout + replay.stderr
-    assert code == 0, node_log
+    assert code == 0 and 'Traceback' not in node_log, node_log  # clean SIGINT shutdown
     bag_span_s = (frames - 1) * PERIOD_NS / 1e9
     assert wall_s >= bag_span_s / 2  # paced at twice log-time speed
     outputs = list(iter_messages(out_bag, ['/insmapper_node/map_elements']))
