@@ -141,7 +141,7 @@ def test_wide_verges_with_edge_lines_carry_bike_lanes():
 
 
 def test_left_turn_pockets_branch_off_lane_zero_and_turn_left():
-    worlds = (generate_world(s, RIG, num_poses=2) for s in range(60))
+    worlds = (generate_world(s, RIG, num_poses=30) for s in range(60))
     world = next(w for w in worlds if any('pocket' in lane.id for lane in w.vector_map.lanes))
     lanes = {lane.id: lane for lane in world.vector_map.lanes}
     for pocket in (lane for lane in lanes.values() if 'pocket' in lane.id):
