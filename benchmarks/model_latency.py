@@ -9,11 +9,13 @@ printed, because the machine may be shared.
 Examples:
     python benchmarks/model_latency.py --presets small --repeats 20 --threads 2
     python benchmarks/model_latency.py --presets small paper_r50 --precisions fp32 bf16
+    python benchmarks/model_latency.py --presets small --input-size 160x288 --threads 1
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -51,9 +53,14 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def measure(name: str, precision: str, device: str, repeats: int, warmup: int) -> dict:
+def measure(name: str, precision: str, device: str, repeats: int, warmup: int,
+            input_size: tuple[int, int] | None = None) -> dict:
     """Time one preset at one precision; returns the numbers printed in the table."""
-    mapper = Mapper.from_config(preset(name), device=device, precision=precision)
+    config = preset(name)
+    if input_size is not None:
+        config = config.replace(input=dataclasses.replace(config.input, height=input_size[0],
+                                                          width=input_size[1]))
+    mapper = Mapper.from_config(config, device=device, precision=precision)
     frame = nuscenes_like_frame()
     params = sum(p.numel() for p in mapper.model.parameters())
     trainable = sum(p.numel() for p in mapper.model.parameters() if p.requires_grad)
@@ -90,12 +97,16 @@ def main() -> None:
     parser.add_argument('--warmup', type=int, default=3, help='untimed frames first')
     parser.add_argument('--threads', type=int, default=None,
                         help='torch.set_num_threads (default: torch default)')
+    parser.add_argument('--input-size', default=None,
+                        help='override the network input as HxW, e.g. 176x320 (for sweeps)')
     args = parser.parse_args()
+    input_size = tuple(int(v) for v in args.input_size.split('x')) if args.input_size else None
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     print(f'# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, '
           f'torch {torch.__version__}, threads {torch.get_num_threads()}, '
-          f'input 6 x 1600x900 RGB, repeats {args.repeats}')
+          f'input 6 x 1600x900 RGB, repeats {args.repeats}, '
+          f'network input {args.input_size or "preset"}')
     print('preset     precision device  predict_median_ms  predict_p90_ms  model_median_ms  '
           'decode_median_ms  params_M  trainable_M  load_1min(before/after)')
     for name in args.presets:
@@ -103,7 +114,7 @@ def main() -> None:
             if precision == 'fp16' and args.device == 'cpu':
                 print(f'{name:10s} fp16      skipped: fp16 needs CUDA (Mapper refuses it on CPU)')
                 continue
-            r = measure(name, precision, args.device, args.repeats, args.warmup)
+            r = measure(name, precision, args.device, args.repeats, args.warmup, input_size)
             print(f'{r["preset"]:10s} {r["precision"]:9s} {r["device"]:7s} '
                   f'{r["median_ms"]:17.1f}  {r["p90_ms"]:14.1f}  {r["model_median_ms"]:15.1f}  '
                   f'{r["decode_median_ms"]:16.2f}  {r["params_m"]:8.2f}  {r["trainable_m"]:11.2f}'

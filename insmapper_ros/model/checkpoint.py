@@ -176,6 +176,9 @@ def load_model(path: str | Path, expected_preset: str | None = None) -> InsMappe
         CheckpointError: see :func:`read_checkpoint` and :func:`load_state`.
     """
     checkpoint = read_checkpoint(path, expected_preset)
-    model = build_model(checkpoint.config)
+    try:
+        model = build_model(checkpoint.config)
+    except ConfigError as err:
+        raise CheckpointError(f'{str(path)!r}: stored config cannot be built: {err}') from err
     load_state(model, checkpoint.state_dict, str(path))
     return model.eval()
