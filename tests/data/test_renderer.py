@@ -276,3 +276,16 @@ def test_invalid_settings_and_pose_are_rejected(road_map, front_renderer):
         Renderer(Rig('none', ()))
     with pytest.raises(InputError, match='map_from_base'):
         front_renderer.render(road_map, np.full((4, 4), np.nan), seed=0)
+
+
+def test_reused_ground_texture_matches_a_fresh_one(road_map):
+    rig = ring_rig(6)
+    first = make_transform(np.eye(3), [0.0, -1.75, 0.0])
+    moved = make_transform(yaw(5.0), [3.0, -1.2, 0.0])  # within the reuse margin
+    warm = Renderer(rig, max_distance_m=30.0)
+    warm.render(road_map, first, seed=2, scene_seed=6)
+    reused = warm.render(road_map, moved, seed=2, scene_seed=6)
+    fresh = Renderer(rig, max_distance_m=30.0).render(road_map, moved, seed=2, scene_seed=6)
+    for a, b in zip(reused, fresh, strict=True):
+        diff = np.abs(a.astype(int) - b.astype(int))
+        assert np.mean(diff) < 0.2 and np.mean(diff > 2) < 0.005
