@@ -130,8 +130,12 @@ def resolve_model(spec: Any) -> ModelConfig:
             return preset(spec)
         return load_config(spec)
     if isinstance(spec, dict):
-        base = config_to_dict(preset(spec.get('preset', 'paper_r50')))
-        return config_from_dict(_merge(base, spec))
+        # Over a named preset's values; a full resolved dict (e.g. a run's config.yaml) may
+        # carry a custom preset name and then stands on its own.
+        name = spec.get('preset', 'paper_r50')
+        if name not in PRESETS:
+            return config_from_dict(spec)
+        return config_from_dict(_merge(config_to_dict(preset(name)), spec))
     raise ConfigError(f'model must be a preset name, a YAML path or a mapping, got {spec!r}')
 
 

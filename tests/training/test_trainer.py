@@ -1,0 +1,136 @@
+import csv
+import json
+
+import pytest
+import torch
+import yaml
+from training_helpers import make_bags, tiny_model_config, tiny_train_config
+
+from insmapper_ros.model.checkpoint import load_model
+from insmapper_ros.model.config import config_to_dict
+from insmapper_ros.training.cli import main as train_main
+from insmapper_ros.training.config import load_train_config
+from insmapper_ros.training.dataset import BagDataset
+from insmapper_ros.training.trainer import NonFiniteLossError, Trainer
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    return make_bags(tmp_path_factory.mktemp('worlds') / 'w', '3:4', poses=3)[0]
+
+
+@pytest.fixture(scope='module')
+def dataset(bag):
+    return BagDataset([bag], tiny_model_config())
+
+
+def _weights(trainer):
+    return {k: v.clone() for k, v in trainer.model.state_dict().items()}
+
+
+def test_losses_decrease_when_overfitting_one_frame(tmp_path, bag):
+    config = tiny_model_config()
+    one = BagDataset([bag], config)
+    one._index = one._index[:1]  # a single frame
+    train = tiny_train_config(max_steps=30, lr=2e-3, warmup_steps=0, photometric=False,
+                              checkpoint_every=1000, log_every=1)
+    trainer = Trainer(config, train, one, tmp_path / 'run', show_progress=False)
+    trainer.train()
+    with (tmp_path / 'run' / 'train.csv').open() as handle:
+        rows = list(csv.DictReader(handle))
+    losses = [float(r['loss']) for r in rows]
+    assert len(losses) == 30
+    first, last = losses[0], sum(losses[-5:]) / 5
+    assert last < 0.6 * first, (first, last)
+    for key in ('loss_pts', 'loss_cls'):
+        assert sum(float(r[key]) for r in rows[-5:]) / 5 < float(rows[0][key])
+
+
+def test_resume_continues_exactly(tmp_path, dataset):
+    config, train = tiny_model_config(), tiny_train_config(max_steps=6, photometric=True)
+    straight = Trainer(config, train, dataset, tmp_path / 'a', show_progress=False)
+    result_a = straight.train()
+    split = Trainer(config, train, dataset, tmp_path / 'b', show_progress=False)
+    assert split.train(stop_at=3).step == 3
+    assert (tmp_path / 'b' / 'checkpoints' / 'step_0000003.state.pt').is_file()
+    resumed = Trainer(config, train, dataset, tmp_path / 'b', show_progress=False)
+    result_b = resumed.train(resume=tmp_path / 'b')
+    assert result_a.step == result_b.step == 6
+    a, b = _weights(straight), _weights(resumed)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert result_a.losses == result_b.losses
+    # ...and the result is not trivially equal to a fresh model
+    fresh = Trainer(config, train, dataset, tmp_path / 'c', show_progress=False)
+    assert any(not torch.equal(a[k], v) for k, v in _weights(fresh).items())
+
+
+def test_non_finite_loss_stops_with_the_loss_dict(tmp_path, dataset):
+    trainer = Trainer(tiny_model_config(), tiny_train_config(), dataset, tmp_path / 'r',
+                      show_progress=False)
+    criterion = trainer.criterion
+
+    def broken(outputs, targets):
+        losses = criterion(outputs, targets)
+        losses['loss_pts'] = losses['loss_pts'] * float('nan')
+        losses['loss'] = losses['loss'] + losses['loss_pts']
+        return losses
+
+    trainer.criterion = broken
+    with pytest.raises(NonFiniteLossError, match=r"non-finite loss at step 0.*'loss_pts': nan"):
+        trainer.train()
+
+
+def test_run_folder_holds_config_revision_log_and_checkpoints(tmp_path, dataset):
+    config, train = tiny_model_config(), tiny_train_config(max_steps=4, checkpoint_every=2)
+    trainer = Trainer(config, train, dataset, tmp_path / 'run', show_progress=False)
+    trainer.train()
+    run = tmp_path / 'run'
+    model_config, train_config = load_train_config(run / 'config.yaml')
+    assert model_config == config and train_config == train
+    meta = json.loads((run / 'run.json').read_text())
+    assert meta['code_revision'] and meta['train_frames'] == 3
+    with (run / 'train.csv').open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [int(r['step']) for r in rows] == [1, 2, 3, 4]
+    assert {'lr', 'loss', 'loss_cls', 'loss_pts', 'loss_dir', 'd0.loss_cls',
+            'samples_per_s'} <= set(rows[0])
+    names = sorted(p.name for p in (run / 'checkpoints').iterdir())
+    assert names == ['step_0000002.safetensors', 'step_0000002.state.pt',
+                     'step_0000004.safetensors', 'step_0000004.state.pt']
+    loaded = load_model(run / 'model.safetensors')
+    for key, value in trainer.model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[key], value), key
+
+
+def _write_yaml(path, **train):
+    data = {'model': config_to_dict(tiny_model_config()),
+            'train': config_to_dict(tiny_train_config(**train))}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_cli_trains_resumes_and_reports_errors(tmp_path, bag, capsys):
+    config = _write_yaml(tmp_path / 'tiny.yaml', max_steps=4)
+    common = ['--config', str(config), '--train', str(bag.parent), '--out',
+              str(tmp_path / 'run'), '--no-progress', '--threads', '1']
+    assert train_main([*common, '--stop-at', '2']) == 0
+    assert not (tmp_path / 'run' / 'model.safetensors').exists()
+    assert train_main([*common, '--resume']) == 0
+    assert (tmp_path / 'run' / 'model.safetensors').is_file()
+    assert 'done: step 4' in capsys.readouterr().out
+    assert train_main(['--config', str(config), '--train', str(tmp_path / 'nothing'),
+                       '--out', str(tmp_path / 'x'), '--no-progress']) == 1
+    assert 'nothing' in capsys.readouterr().err
+    assert train_main(['--config', 'no_such_preset', '--train', str(bag), '--out',
+                       str(tmp_path / 'y'), '--no-progress']) == 1
+    assert 'no_such_preset' in capsys.readouterr().err
