@@ -68,6 +68,7 @@ class ReplaySummary:
     set_stamps_ns: list[int] = field(default_factory=list)
     outputs: int = 0
     missing_outputs: int = 0
+    skipped_sets: int = 0
     node_dropped: str = 'n/a'
     recorded: dict[str, int] = field(default_factory=dict)
     processing_ms: list[float] = field(default_factory=list)
@@ -79,7 +80,8 @@ class ReplaySummary:
         out = [f'published {self.messages} messages, {self.sets} synchronised sets in '
                f'{self.wall_s:.1f} s ({fps:.2f} sets/s)',
                f'outputs received {self.outputs}, missing {self.missing_outputs}, '
-               f'node dropped sets {self.node_dropped}']
+               f'skipped by the node {self.skipped_sets}, node dropped sets '
+               f'{self.node_dropped}']
         if self.processing_ms:
             ms = sorted(self.processing_ms)
             out.append(f'node processing time (last image -> publish) p50 '
@@ -140,6 +142,7 @@ class Player(Node):
         self.output_stamps: list[int] = []
         self.processing_ms: list[float] = []
         self.last_dropped = 'n/a'
+        self.node_skipped = 0
         self.create_subscription(types.msg('insmapper_msgs/msg/MapElementArray'),
                                  f'/{config.node_name}/map_elements', self._on_output,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -154,14 +157,30 @@ class Player(Node):
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
+            if not status.name.startswith(self.config.node_name):
+                continue
             for kv in status.values:
-                if kv.key == 'sets_dropped' and status.name.startswith(self.config.node_name):
+                if kv.key == 'sets_dropped':
                     self.last_dropped = kv.value
+                elif kv.key == 'sets_skipped' and kv.value.isdigit():
+                    with self._cond:
+                        self.node_skipped = int(kv.value)
+                        self._cond.notify_all()
 
-    def wait_output(self, stamp_ns: int, timeout_s: float) -> bool:
-        """Block until an output stamped ``stamp_ns`` has arrived; False on timeout."""
+    def wait_output(self, stamp_ns: int, timeout_s: float) -> str:
+        """Block until the output stamped ``stamp_ns`` arrives or the node reports a skip.
+
+        Returns:
+            ``'output'``, ``'skipped'`` (the node's ``sets_skipped`` diagnostic grew: it
+            refused the set's input) or ``'timeout'``.
+        """
         with self._cond:
-            return self._cond.wait_for(lambda: stamp_ns in self.output_stamps, timeout_s)
+            skipped_before = self.node_skipped
+            self._cond.wait_for(lambda: stamp_ns in self.output_stamps
+                                or self.node_skipped > skipped_before, timeout_s)
+            if stamp_ns in self.output_stamps:
+                return 'output'
+            return 'skipped' if self.node_skipped > skipped_before else 'timeout'
 
     def publish_clock(self, stamp_ns: int) -> None:
         """Publish ``/clock`` = ``stamp_ns``."""
@@ -288,10 +307,14 @@ def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
         summary.set_stamps_ns.append(synced.stamp_ns)
         if config.lockstep:
             start_wait = time.monotonic()
-            if player.wait_output(synced.stamp_ns, config.output_timeout_s):
-                # Keep the bag's pacing from racing ahead after a slow inference.
-                start_wall += time.monotonic() - start_wait
-            else:
+            result = player.wait_output(synced.stamp_ns, config.output_timeout_s)
+            # Keep the bag's pacing from racing ahead after a slow inference.
+            start_wall += time.monotonic() - start_wait
+            if result == 'skipped':
+                summary.skipped_sets += 1
+                log(f'warning: the node skipped set {synced.stamp_ns} (bad input: see its log '
+                    'and /diagnostics)')
+            elif result == 'timeout':
                 summary.missing_outputs += 1
                 log(f'warning: no output for set {synced.stamp_ns} within '
                     f'{config.output_timeout_s} s')

@@ -30,8 +30,11 @@ def frame_stamps(frames: int) -> list[int]:
     return [T0 + k * PERIOD_NS + OFFSETS_NS['cam_front'] for k in range(frames)]
 
 
-def make_bag(path: Path, frames: int = 5) -> Path:
-    """Write the bag: /tf_static once, then per frame image + camera_info per camera."""
+def make_bag(path: Path, frames: int = 5, corrupt: tuple[int, str] | None = None) -> Path:
+    """Write the bag: /tf_static once, then per frame image + camera_info per camera.
+
+    ``corrupt`` = (frame, camera) replaces that image's JPEG bytes with garbage.
+    """
     types = rosbags_types()
     rng = np.random.default_rng(0)
     with BagWriter(path, types) as bag:
@@ -43,13 +46,15 @@ def make_bag(path: Path, frames: int = 5) -> Path:
         tfs = [matrix_to_transform_stamped(BASE_FROM_OPTICAL[c], 'base_link', f'{c}_optical',
                                            T0, types) for c in CAMS]
         bag.write('/tf_static', T0, transforms_to_tf_message(tfs, types))
-        events = sorted((T0 + k * PERIOD_NS + OFFSETS_NS[c], c) for k in range(frames)
+        events = sorted((T0 + k * PERIOD_NS + OFFSETS_NS[c], c, k) for k in range(frames)
                         for c in CAMS)
-        for stamp, cam in events:
+        for stamp, cam, k in events:
             rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
             frame = f'{cam}_optical'
             bag.write(f'/cameras/{cam}/camera_info', stamp,
                       intrinsics_to_camera_info_msg(K, W, H, types, stamp, frame))
-            bag.write(f'/cameras/{cam}/image_rect/compressed', stamp,
-                      rgb_to_compressed_msg(rgb, types, stamp, frame))
+            image = rgb_to_compressed_msg(rgb, types, stamp, frame)
+            if corrupt == (k, cam):
+                image.data = np.frombuffer(b'\xff\xd8\xff not a jpeg', dtype=np.uint8)
+            bag.write(f'/cameras/{cam}/image_rect/compressed', stamp, image)
     return path

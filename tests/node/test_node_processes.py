@@ -200,3 +200,22 @@ def test_paced_replay_publishes_clock_and_keeps_log_time_pace(tmp_path, ros_env)
     # The recorder follows /clock: log times lie on the bag's timeline, not the wall clock.
     for m in outputs:
         assert T0 <= m.log_time_ns <= T0 + frames * PERIOD_NS
+
+
+def test_lockstep_moves_on_when_the_node_skips_a_corrupt_set(tmp_path, ros_env):
+    bag = make_bag(tmp_path / 'scene', frames=4, corrupt=(1, 'cam_back'))
+    node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
+    try:
+        start = time.monotonic()
+        replay = subprocess.run(
+            [sys.executable, '-m', 'insmapper_ros.node.replay', str(bag), '--lockstep',
+             '--rate', '0', '--no-progress', '--timeout-s', '60'],
+            env=ros_env, capture_output=True, text=True, timeout=120)
+        took_s = time.monotonic() - start
+    finally:
+        code, node_log = stop(node, signal.SIGINT)
+    assert replay.returncode == 0, replay.stdout + replay.stderr + node_log
+    assert 'outputs received 3' in replay.stdout and 'skipped by the node 1' in replay.stdout
+    assert took_s < 40, 'the skip must be noticed from /diagnostics, not by the timeout'
+    assert code == 0
+    assert 'cam_back: decode' in node_log
