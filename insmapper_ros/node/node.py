@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -142,6 +143,10 @@ class InsMapperNode(Node):
                                      self._tf_static_cb, TF_STATIC_QOS)
         self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
             self._process, on_error=self._on_worker_error)
+        # A replay that starts over moves /clock back: forget the old timeline's sets.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False), post_callback=self._on_time_jump)
         # Diagnostics run on the steady clock: they must keep reporting when /clock stops.
         self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -187,6 +192,13 @@ class InsMapperNode(Node):
             if synced is not None:
                 self._worker.submit(synced)
         return callback
+
+    def _on_time_jump(self, jump: Any) -> None:
+        self.get_logger().warning(f'time jumped back by {-jump.delta.nanoseconds / 1e9:.3f} s; '
+                                  'resetting synchronisation')
+        self._counters.inc('sync/time_jump')
+        with self._sync_lock:
+            self._sync.reset()
 
     def _camera_info_cb(self, camera: str) -> Callable[[Any], None]:
         def callback(msg: Any) -> None:

@@ -15,7 +15,7 @@ from msg_conversions.transform import (  # noqa: E402
     matrix_to_transform_stamped,
     transforms_to_tf_message,
 )
-from tests.node.harness import CAMS, T0, FakeMapper, Harness  # noqa: E402
+from tests.node.harness import CAMS, PERIOD_NS, T0, FakeMapper, Harness  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -242,5 +242,30 @@ def test_calibration_from_file_without_tf(tmp_path):
             h.publish_info(cam)
         h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
         assert_resumes(h, 0)
+    finally:
+        h.close()
+
+
+def test_clock_jumping_back_restarts_synchronisation():
+    h = Harness(FakeMapper(), params={'use_sim_time': True})
+    try:
+        clock_type = h.types.msg('rosgraph_msgs/msg/Clock')
+        clock_pub = h.peer.create_publisher(clock_type, '/clock', 10)
+        h.wait_for(lambda: clock_pub.get_subscription_count() > 0, 'clock subscriber')
+
+        def publish_clock(stamp_ns):
+            msg = clock_type()
+            msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+            clock_pub.publish(msg)
+
+        h.setup_calibration()
+        publish_clock(T0 + 5 * PERIOD_NS)
+        h.wait_for(lambda: h.node.get_clock().now().nanoseconds == T0 + 5 * PERIOD_NS, 'clock')
+        for k in (0, 1):
+            h.wait_output(h.publish_frame(k))
+        publish_clock(T0)  # the bag starts over
+        h.wait_for(lambda: fault_count(h, 'sync/time_jump') == 1, 'jump noticed')
+        again = h.publish_frame(0)
+        h.wait_for(lambda: h.output_stamps().count(again) == 2, 'set 0 again after the jump')
     finally:
         h.close()
