@@ -47,12 +47,14 @@ class LoadedMapper:
         description: e.g. ``checkpoint /path/x.pt`` or ``FRESH WEIGHTS (preset small)``.
         device: the torch device it runs on, e.g. ``cpu``.
         load_s: seconds the load took.
+        fresh: True for random weights (no checkpoint): outputs are not meaningful.
     """
 
     mapper: MapperLike
     description: str
     device: str
     load_s: float
+    fresh: bool = False
 
 
 def bundled_checkpoint(preset: str) -> Path | None:
@@ -101,4 +103,5 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> Lo
         raise
     except Exception as err:  # noqa: BLE001 - any load failure stops the node with one line
         raise NodeStartError(f'cannot load the model ({type(err).__name__}: {err})') from err
-    return LoadedMapper(mapper, description, str(mapper.device), time.monotonic() - start)
+    return LoadedMapper(mapper, description, str(mapper.device), time.monotonic() - start,
+                        fresh=path is None)

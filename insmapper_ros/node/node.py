@@ -83,10 +83,12 @@ class InsMapperNode(Node):
 
     def __init__(self, mapper_factory: MapperFactory | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        # Dynamic typing: the on-set validator checks types itself (and accepts 0 for 0.0),
+        # so a YAML value of the wrong type gets a reason instead of a traceback.
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default,
                                    ParameterDescriptor(description=spec.description,
-                                                       read_only=False))
+                                                       dynamic_typing=True))
         values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
         try:
             self._params = NodeParams.from_values(values)
@@ -107,7 +109,7 @@ class InsMapperNode(Node):
         log = self.get_logger()
         log.info(f'model: {self._loaded.description} on {self._loaded.device} '
                  f'({self._loaded.load_s:.1f} s to load)')
-        if 'FRESH WEIGHTS' in self._loaded.description:
+        if self._loaded.fresh:
             log.warning(f'running {self._loaded.description}')
 
         self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s))

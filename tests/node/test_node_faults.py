@@ -1,5 +1,6 @@
 """InsMapperNode in one process over DDS with a fake mapper: outputs, faults, overload."""
 
+import random
 import time
 
 import numpy as np
@@ -269,3 +270,29 @@ def test_clock_jumping_back_restarts_synchronisation():
         h.wait_for(lambda: h.output_stamps().count(again) == 2, 'set 0 again after the jump')
     finally:
         h.close()
+
+
+def test_parameter_types_are_checked_by_the_validator():
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from insmapper_ros.node.errors import NodeStartError
+    from insmapper_ros.node.node import InsMapperNode
+    from tests.node.harness import LoadedMapper
+
+    h = Harness(FakeMapper(), params={'output.score_threshold': 0, 'diagnostics.period_s': 1})
+    try:
+        assert h.node._params.output_score_threshold == 0.0
+        refused = h.node.set_parameters([Parameter('output.max_elements', value='ten')])[0]
+        assert not refused.successful and 'output.max_elements must be int' in refused.reason
+    finally:
+        h.close()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=random.randint(1, 99))
+    try:
+        with pytest.raises(NodeStartError, match='output.max_elements'):
+            InsMapperNode(mapper_factory=lambda p: LoadedMapper(FakeMapper(), 'f', 'cpu', 0.0),
+                          context=context,
+                          parameter_overrides=[Parameter('output.max_elements', value='ten')])
+    finally:
+        rclpy.try_shutdown(context=context)
