@@ -116,9 +116,16 @@ def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
     assert 'FRESH WEIGHTS' in values['model']
 
 
-def test_model_that_fails_to_load_stops_with_one_message(tmp_path, ros_env):
-    params = write_params(tmp_path / 'params.yaml', **{'model.checkpoint': '/nonexistent.pt'})
-    node = start_node(ros_env, params)
+SHIPPED_PARAMS = Path(__file__).resolve().parents[2] / 'insmapper_ros' / 'config' / \
+    'insmapper_node.yaml'
+
+
+def test_model_that_fails_to_load_stops_with_one_message(ros_env):
+    # The shipped parameters file, as rcl parses it, plus one override on the command line.
+    node = subprocess.Popen(
+        [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
+         str(SHIPPED_PARAMS), '-p', 'model.checkpoint:=/nonexistent.pt'],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out, _ = node.communicate(timeout=60)
     assert node.returncode == 1, out
     assert 'Traceback' not in out
