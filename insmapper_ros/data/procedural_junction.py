@@ -122,40 +122,67 @@ def junction_core(arms: list[Arm]) -> np.ndarray:
     return np.array(ring)
 
 
+def _turn_pairs(n_in: int, exits: list[tuple[int, float, int]], pocket: bool,
+                ) -> list[tuple[int, int, int, bool]]:
+    """Which entering lane goes to which leaving lane of which exit.
+
+    Args:
+        n_in: entering lanes.
+        exits: (arm index, turn angle in radians, positive left; leaving lanes) per exit.
+        pocket: the left turn starts from a pocket lane instead of lane 0.
+
+    Returns:
+        (arm index, entering lane k, leaving lane m, from the pocket) per connector. Every
+        entering lane gets at least one connector when there is any exit.
+    """
+    straight = [(j, n) for j, turn, n in exits if abs(turn) < np.radians(45)]
+    rights = [(j, n) for j, turn, n in exits if turn <= -np.radians(45)]
+    lefts = [(j, n) for j, turn, n in exits if turn >= np.radians(45)]
+    pairs = [(j, k, min(k, n - 1), False) for j, n in straight for k in range(n_in)]
+    pairs += [(j, n_in - 1, n - 1, False) for j, n in rights]
+    pairs += [(j, 0, 0, pocket) for j, n in lefts]
+    if pocket and not lefts:  # a pocket towards a side without a road: it goes on straight
+        pairs += [(j, 0, 0, True) for j, n in straight or rights[:1]]
+    served = {k for _, k, _, from_pocket in pairs if not from_pocket}
+    for k in range(n_in):  # no straight exit (a T): middle lanes share the turns
+        if k in served:
+            continue
+        if lefts and (k < (n_in + 1) // 2 or not rights):
+            pairs += [(j, k, min(k, n - 1), False) for j, n in lefts]
+        elif rights:
+            pairs += [(j, k, max(n - n_in + k, 0), False) for j, n in rights]
+    return pairs
+
+
 def connect_junction(name: str, arms: list[Arm], lanes: dict[str, Lane]) -> None:
     """Add turning connectors between the arms of one junction to ``lanes`` (in place).
 
     Straight through (|turn| < 45 deg) every entering lane k goes to leaving lane
     min(k, n_out - 1); a right turn goes from the right-most lane to the right-most lane, a
-    left turn from the left-most (or the arm's left-turn pocket) to the left-most; no U-turns.
-    The entering and leaving lanes get the connectors as successors / predecessors.
+    left turn from the left-most (or the arm's left-turn pocket) to the left-most; lanes left
+    without a connector (no straight exit) turn too; no U-turns. The entering and leaving
+    lanes get the connectors as successors / predecessors.
     """
     succ: dict[str, list[str]] = defaultdict(list)
     pred: dict[str, list[str]] = defaultdict(list)
     for i, arm_in in enumerate(arms):
-        for j, arm_out in enumerate(arms):
-            if i == j or arm_in.n_in == 0 or arm_out.n_out == 0:
-                continue
-            turn = np.angle(np.exp(1j * (arm_out.angle - arm_in.angle - np.pi)))
-            n_in, n_out = arm_in.n_in, arm_out.n_out
-            if abs(turn) < np.radians(45):
-                pairs = [(k, min(k, n_out - 1)) for k in range(n_in)]
-            elif turn < 0:
-                pairs = [(n_in - 1, n_out - 1)]
-            else:
-                pairs = [(0, 0)]
-            for k, m in pairs:
-                start, in_id = arm_in.in_point(k), arm_in.in_id(k)
-                if turn > np.radians(45) and arm_in.pocket_id is not None:
-                    start, in_id = arm_in.road.point(arm_in.s, 0.0), arm_in.pocket_id
-                line = bezier(start, -arm_in.outward, arm_out.out_point(m), arm_out.outward)
-                cid = f'{name}_conn_{i}{k}_{j}{m}'
-                out_id = arm_out.out_id(m)
-                lanes[cid] = Lane(id=cid,
-                                  centerline=resample_by_spacing(line, LANE_POINT_SPACING_M),
-                                  successors=(out_id,), predecessors=(in_id,))
-                succ[in_id].append(cid)
-                pred[out_id].append(cid)
+        exits = [(j, float(np.angle(np.exp(1j * (a.angle - arm_in.angle - np.pi)))), a.n_out)
+                 for j, a in enumerate(arms) if j != i and a.n_out > 0]
+        if arm_in.n_in == 0:
+            continue
+        for j, k, m, from_pocket in _turn_pairs(arm_in.n_in, exits,
+                                                arm_in.pocket_id is not None):
+            arm_out = arms[j]
+            start, in_id = arm_in.in_point(k), arm_in.in_id(k)
+            if from_pocket:
+                start, in_id = arm_in.road.point(arm_in.s, 0.0), str(arm_in.pocket_id)
+            line = bezier(start, -arm_in.outward, arm_out.out_point(m), arm_out.outward)
+            cid = f'{name}_conn_{i}{"p" if from_pocket else k}_{j}{m}'
+            out_id = arm_out.out_id(m)
+            lanes[cid] = Lane(id=cid, centerline=resample_by_spacing(line, LANE_POINT_SPACING_M),
+                              successors=(out_id,), predecessors=(in_id,))
+            succ[in_id].append(cid)
+            pred[out_id].append(cid)
     for lane_id in set(succ) | set(pred):
         lane = lanes[lane_id]
         lanes[lane_id] = Lane(id=lane.id, centerline=lane.centerline,

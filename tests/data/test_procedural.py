@@ -15,6 +15,7 @@ from insmapper_ros.data.procedural import (
     SEED_STAMP_STEP_NS,
     generate_world,
 )
+from insmapper_ros.data.procedural_junction import _turn_pairs
 from insmapper_ros.data.procedural_road import Road, RoadSpec, sample_spec
 from insmapper_ros.data.rigs import nuscenes_rig
 from insmapper_ros.errors import ConfigError
@@ -155,3 +156,22 @@ def test_left_turn_pockets_branch_off_lane_zero_and_turn_left():
         heading_out = path[-1] - path[-3]
         cross = heading_in[0] * heading_out[1] - heading_in[1] * heading_out[0]
         assert cross > 0, 'the pocket feeds a left turn'
+
+
+def test_every_entering_lane_gets_a_connector():
+    # a T seen from the side arm: left and right exits only, three entering lanes
+    exits = [(0, np.radians(90.0), 2), (2, np.radians(-90.0), 1)]
+    pairs = _turn_pairs(3, exits, pocket=False)
+    assert {k for _, k, _, _ in pairs} == {0, 1, 2}
+    assert (0, 0, 0, False) in pairs and (2, 2, 0, False) in pairs
+    with_pocket = _turn_pairs(2, exits, pocket=True)
+    assert (0, 0, 0, True) in with_pocket and {k for _, k, _, p in with_pocket if not p} == {0, 1}
+    for seed in range(40):
+        lanes = generate_world(seed, RIG, num_poses=30).vector_map.lanes
+        starts = np.array([lane.centerline[0] for lane in lanes if '_conn_' in lane.id])
+        if len(starts) == 0:  # no junction
+            continue
+        for lane in lanes:
+            if not lane.successors and 'bike' not in lane.id:
+                gap = np.linalg.norm(starts - lane.centerline[-1], axis=1).min()
+                assert gap > 30.0, f'seed {seed}: {lane.id} dead-ends at a junction'
