@@ -19,9 +19,10 @@ How the map's layers are encoded (decoded again by :mod:`insmapper_ros.data.nusc
   successor merges, i.e. it lies in a junction). Their centre path becomes ``arcline_path_3``:
   one straight arcline path (shape ``LSL``, segment lengths ``[0, L, 0]``) per polyline segment,
   so ``discretize_lane`` reproduces the polyline exactly (its vertices are among the discretised
-  points). Their polygon is the centre path buffered by :data:`LANE_HALF_WIDTH_M` and cut to the
-  drivable union, so adding lane polygons to the drivable surface (as ground truth does) leaves
-  the union unchanged. Lane graph edges -> ``connectivity`` incoming / outgoing.
+  points). Their polygon is the centre path buffered by :data:`LANE_HALF_WIDTH_M`, cut to the
+  drivable union and inset by :data:`LANE_INSET_M` (1 cm), so adding lane polygons to the
+  drivable surface (as ground truth does) leaves the union exactly unchanged. Lane graph
+  edges -> ``connectivity`` incoming / outgoing.
 
 Deviations from real nuScenes maps: coordinates are the world's global frame as given (real maps
 are non-negative from the map's south-west corner); road blocks, walkways, stop lines, car parks
@@ -50,6 +51,7 @@ NUSCENES_LOCATIONS: tuple[str, ...] = (
 )
 MAP_VERSION = '1.3'
 LANE_HALF_WIDTH_M = 1.75
+LANE_INSET_M = 0.01
 # A straight arcline path still needs a radius; the devkit never divides by it on an 'S' part.
 STRAIGHT_RADIUS_M = 999.999
 
@@ -152,7 +154,9 @@ def _lane_polygon(centerline: np.ndarray, drivable: Polygon | MultiPolygon | Non
     corridor = LineString(centerline).buffer(LANE_HALF_WIDTH_M, cap_style='flat')
     if drivable is None:
         return corridor
-    inside = corridor.intersection(drivable)
+    # Inset so the lane lies strictly inside the drivable union: re-unioning vertices that sit
+    # on the union's boundary up to rounding would add zero-width spikes to boundary rings.
+    inside = corridor.intersection(drivable).buffer(-LANE_INSET_M)
     parts = [g for g in getattr(inside, 'geoms', [inside]) if isinstance(g, Polygon)]
     parts = [p for p in parts if p.area > 1e-6]
     if parts:
@@ -160,7 +164,9 @@ def _lane_polygon(centerline: np.ndarray, drivable: Polygon | MultiPolygon | Non
     # The centre path lies outside every drivable area: take the nearest drivable polygon so
     # the drivable union still stays unchanged.
     line = LineString(centerline)
-    return min(drivable_polys, key=line.distance)
+    nearest = min(drivable_polys, key=line.distance)
+    inset = nearest.buffer(-LANE_INSET_M)
+    return inset if isinstance(inset, Polygon) and not inset.is_empty else nearest
 
 
 def build_map_expansion(vector_map: VectorMap) -> dict:

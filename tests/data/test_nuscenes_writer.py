@@ -10,7 +10,7 @@ from nuscenes.map_expansion.map_api import NuScenesMap
 from nuscenes.nuscenes import NuScenes
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
-from tiny_nuscenes import START_NS, tiny_world, write_tiny_dataset
+from tiny_nuscenes import START_NS, noise_render, tiny_world, write_tiny_dataset
 
 from insmapper_ros.data.ground_truth import build_ground_truth
 from insmapper_ros.data.nuscenes_map_writer import lane_arcline_paths
@@ -21,6 +21,8 @@ from insmapper_ros.data.nuscenes_writer import (
     write_nuscenes,
 )
 from insmapper_ros.data.polyline import resample_polyline
+from insmapper_ros.data.procedural import generate_world
+from insmapper_ros.data.rigs import nuscenes_rig
 from insmapper_ros.data.world import EgoPose
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.geometry import make_transform, rotation_to_quaternion
@@ -153,11 +155,12 @@ def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def test_ground_truth_via_nuscenes_map_equals_ground_truth_from_world(dataset):
-    """Same instances per class; points agree within 1 cm (Chamfer on 200-point resamples).
+    """Same instances per class; geometry equal up to rounding (Chamfer on 200-point resamples
+    below 1 um; a sweep over 24 procedural seeds gave at most 6e-14 m).
 
-    Exact point equality cannot hold for rings: the union of road segments and lane polygons
-    has the same area as the world's drivable union but extra collinear vertices where lane
-    polygons touch its boundary, so a ring may start at another vertex.
+    Points are compared order-free because a ring may start at another vertex: the union of
+    road segments and (inset) lane polygons equals the world's drivable union, but the union is
+    computed from more polygons, so its vertex order can differ.
     """
     root, world, _ = dataset
     loaded = load_nuscenes_map(root, 'boston-seaport')
@@ -169,7 +172,7 @@ def test_ground_truth_via_nuscenes_map_equals_ground_truth_from_world(dataset):
         for w in want:
             best = min(_chamfer(w.points_m, g.points_m) for g in got
                        if g.category == w.category and g.closed == w.closed)
-            assert best < 0.01, (w.class_name, best)
+            assert best < 1e-6, (w.class_name, best)
 
 
 def test_bad_arguments_raise_config_error(tmp_path):
@@ -181,3 +184,19 @@ def test_bad_arguments_raise_config_error(tmp_path):
     with pytest.raises(ConfigError, match='num_scenes'):
         write_nuscenes(world, tmp_path, lambda *a: None, num_scenes=3)
     assert START_NS % 1000 == 0
+
+
+@pytest.mark.parametrize('seed, kind', [(11, 'junction4'), (12, 'junction3'), (13, 'curved')])
+def test_procedural_world_ground_truth_survives_the_nuscenes_map(tmp_path, seed, kind):
+    world = generate_world(seed, nuscenes_rig(32, 18), num_poses=4, kind=kind)
+    write_nuscenes(world, tmp_path, noise_render)
+    loaded = load_nuscenes_map(tmp_path, 'boston-seaport')
+    assert len(loaded.lanes) == len(world.vector_map.lanes)
+    for pose in world.poses:
+        want = build_ground_truth(world.vector_map, pose.map_from_base, n_points=None)
+        got = build_ground_truth(loaded, pose.map_from_base, n_points=None)
+        assert sorted(e.category for e in got) == sorted(e.category for e in want)
+        for w in want:
+            best = min(_chamfer(w.points_m, g.points_m) for g in got
+                       if g.category == w.category and g.closed == w.closed)
+            assert best < 1e-6, (w.class_name, best)
