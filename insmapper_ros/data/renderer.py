@@ -19,7 +19,8 @@ Approximations (documented deviations from a full ray caster):
       rays hit within ``max_distance_m`` (two fixed-point rounds starting from the height under
       the ego), i.e. slopes are kept, curvature within one camera's view is not.
     - Paint, kerbs and crossings are flat texture; the kerb is not raised.
-    - No occluding objects are drawn.
+    - Occluders are upright boxes off the road (poles, trees, buildings), flat-shaded; there
+      are no vehicles or pedestrians, and objects cast no shadows (shadow patches are texture).
 
 Frames: ``map`` is the global frame of the vector map, ``base_link`` the vehicle, camera optical
 frames are z forward, x right, y down; a pixel is ``K @ (R p + t)`` in optical coordinates.
@@ -39,6 +40,7 @@ from insmapper_ros.data.appearance import (
     sample_frame_lighting,
     sample_scene_appearance,
 )
+from insmapper_ros.data.obstacles import Box, draw_boxes, place_boxes
 from insmapper_ros.data.sky import Skyline, render_sky, sample_skyline
 from insmapper_ros.data.texture import GroundTexture, rasterise_ground
 from insmapper_ros.data.world import World
@@ -148,6 +150,8 @@ class _Scene:
     skyline: Skyline
     texture: GroundTexture
     pyramid: tuple[np.ndarray, ...]
+    boxes: tuple[Box, ...]
+    sun_direction: np.ndarray
 
 
 def _check_pose(map_from_base: np.ndarray) -> np.ndarray:
@@ -171,6 +175,8 @@ class Renderer:
             the horizon haze (fading starts at ``fade_start`` of this distance).
         mip_levels: texture pyramid levels blended by pixel footprint (1 disables filtering).
         fade_start: fraction of ``max_distance_m`` where the haze starts.
+        obstacles: draw roadside poles, trees and buildings (:mod:`.obstacles`) that occlude
+            the ground and sky behind them.
 
     Raises:
         ConfigError: when a setting is out of range or the rig has no cameras.
@@ -178,7 +184,7 @@ class Renderer:
 
     def __init__(self, rig: Rig, texture_resolution_m: float = 0.05,
                  max_distance_m: float = 45.0, mip_levels: int = 4,
-                 fade_start: float = 0.6) -> None:
+                 fade_start: float = 0.6, obstacles: bool = True) -> None:
         if not rig.cameras:
             raise ConfigError(f'rig {rig.name!r} has no cameras')
         if not 0.005 <= texture_resolution_m <= 1.0:
@@ -195,6 +201,7 @@ class Renderer:
         self.max_distance_m = float(max_distance_m)
         self.mip_levels = int(mip_levels)
         self.fade_start = float(fade_start)
+        self.obstacles = bool(obstacles)
         self._rays = tuple(_camera_rays(cam) for cam in rig.cameras)
         # One shared sensor-noise tile; each camera reads a random window of it per frame,
         # much cheaper than drawing fresh Gaussian noise for every pixel.
@@ -297,8 +304,13 @@ class Renderer:
         pyramid = [texture.image]
         for _ in range(self.mip_levels - 1):
             pyramid.append(cv2.pyrDown(pyramid[-1]))
+        azimuth, elevation = scene_rng.uniform(-np.pi, np.pi), scene_rng.uniform(0.3, 1.2)
+        sun = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
+                        np.sin(elevation)])
+        boxes = (place_boxes(texture, scene_seed, ego_xy, self.max_distance_m + _REUSE_MARGIN_M)
+                 if self.obstacles else [])
         self._cache = _Scene(vector_map, scene_seed, ego_xy.copy(), style, skyline, texture,
-                             tuple(pyramid))
+                             tuple(pyramid), tuple(boxes), sun)
         return self._cache
 
     def render_world_frame(self, world: World, pose_index: int, seed: int) -> list[np.ndarray]:
@@ -377,6 +389,11 @@ class Renderer:
             # Far ground fades into whatever lies behind it (haze or skyline).
             haze = fog[r0:r1].astype(np.float32)
             image[r0:r1] = cv2.blendLinear(sky, image[r0:r1], haze, 1.0 - haze)
+        if scene.boxes and height > 0:
+            start = self.fade_start * self.max_distance_m
+            draw_boxes(image, list(scene.boxes), cam.intrinsics, map_from_optical, plane.normal,
+                       plane.offset, scene.style.sky_horizon_rgb, (start, self.max_distance_m),
+                       scene.sun_direction)
         return self._photometric(image, rays, lighting, rng)
 
     def _ground(self, rays: _CameraRays, rot: np.ndarray, origin: np.ndarray,

@@ -43,11 +43,25 @@ class GroundTexture:
         image: (Ht, Wt, 3) uint8 RGB.
         origin_xy: (2,) float64 map x, y (metres) of the centre of pixel (row 0, col 0).
         resolution_m: metres per pixel along both axes.
+        road_distance_m: (Ht, Wt) float32 distance to the drivable area in metres (0 on it),
+            or None; used to place roadside objects.
     """
 
     image: np.ndarray
     origin_xy: np.ndarray
     resolution_m: float
+    road_distance_m: np.ndarray | None = None
+
+    def road_distance_at(self, points_xy: np.ndarray) -> np.ndarray:
+        """(N,) distance to the road at (N, 2) map points; inf outside the texture or unknown."""
+        out = np.full(len(points_xy), np.inf, dtype=np.float32)
+        if self.road_distance_m is None or len(points_xy) == 0:
+            return out
+        cr = np.round(self.map_to_pixel(points_xy)).astype(np.int64)
+        rows, cols = self.road_distance_m.shape
+        inside = (cr[:, 0] >= 0) & (cr[:, 0] < cols) & (cr[:, 1] >= 0) & (cr[:, 1] < rows)
+        out[inside] = self.road_distance_m[cr[inside, 1], cr[inside, 0]]
+        return out
 
     @property
     def texture_from_map(self) -> np.ndarray:
@@ -71,7 +85,7 @@ def _splitmix(values: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def _cell_values(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+def cell_values(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     """Hash integer cell indices (Ny,) x (Nx,) to a (Ny, Nx) float32 grid in [-1, 1]."""
     with np.errstate(over='ignore'):
         key = (iy.astype(np.int64).astype(np.uint64)[:, None] * np.uint64(0x100000001B3)
@@ -117,7 +131,7 @@ def world_noise(origin_xy: np.ndarray, shape: tuple[int, int], resolution_m: flo
     """
     wx, ix = _axis_weights(float(origin_xy[0]), shape[1], resolution_m, cell_m)
     wy, iy = _axis_weights(float(origin_xy[1]), shape[0], resolution_m, cell_m)
-    grid = _cell_values(ix, iy, seed)
+    grid = cell_values(ix, iy, seed)
     # (rows, ny) @ (ny, nx) @ (nx, cols) -> (rows, cols). cv2.gemm rather than numpy's BLAS,
     # whose thread pool costs more than these small products on a busy machine.
     return cv2.gemm(cv2.gemm(wy, grid, 1.0, None, 0.0), wx, 1.0, None, 0.0,
@@ -219,8 +233,8 @@ def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneA
 
 
 def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
-           shape: tuple[int, int]) -> np.ndarray:
-    """(rows, cols) uint8 zone index: 0 road, 1 kerb, 2 sidewalk, 3 verge."""
+           shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Zones (rows, cols) uint8: 0 road, 1 kerb, 2 sidewalk, 3 verge; and road distance, metres."""
     road = np.zeros(shape, dtype=np.uint8)
     polys = []
     for ring in vector_map.drivable_areas:
@@ -241,7 +255,7 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
     zone = (dist > 0).astype(np.uint8)
     zone += dist > style.kerb_width_m
     zone += dist > style.kerb_width_m + style.sidewalk_width_m
-    return zone
+    return zone, dist
 
 
 def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: float,
@@ -278,7 +292,7 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
     origin = np.array(origin_px, dtype=np.float64) * resolution_m
     texture = GroundTexture(np.empty(0), origin, resolution_m)
 
-    zone = _zones(vector_map, texture, style, shape)
+    zone, road_distance = _zones(vector_map, texture, style, shape)
     lut = np.zeros((1, 256, 3), dtype=np.uint8)
     lut[0, :4] = np.stack([style.asphalt_rgb, style.kerb_rgb, style.sidewalk_rgb,
                            style.verge_rgb]).round()
@@ -317,4 +331,4 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
     shade_full = cv2.resize(shade, (side, side), interpolation=cv2.INTER_LINEAR)
     shade_full += style.grain * grain
     image = cv2.multiply(image, cv2.cvtColor(shade_full, cv2.COLOR_GRAY2RGB), dtype=cv2.CV_8U)
-    return GroundTexture(image, origin, resolution_m)
+    return GroundTexture(image, origin, resolution_m, road_distance)

@@ -193,7 +193,8 @@ def test_image_shape_and_dtype_per_camera(road_map):
 @pytest.mark.parametrize('seed', range(4))
 def test_sky_above_horizon_ground_below(road_map, seed):
     cam = camera('cam_front', width=160, height=160, fov_deg=90.0)  # rows span +-45 degrees
-    (image,) = Renderer(Rig('front', (cam,)), max_distance_m=30.0).render(
+    # Without roadside objects, which may stand in front of the sky.
+    (image,) = Renderer(Rig('front', (cam,)), max_distance_m=30.0, obstacles=False).render(
         road_map, np.eye(4), seed=seed)
     above = image[:60].reshape(-1, 3).astype(float)  # > 14 degrees above the horizon row 80
     below = image[-40:].reshape(-1, 3).astype(float)  # the road just ahead

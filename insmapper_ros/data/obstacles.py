@@ -1,0 +1,188 @@
+"""Upright boxes beside the road (poles, trees, buildings) that occlude the ground behind them.
+
+Placement is world-anchored: the ``map`` plane is cut into square cells, each cell hashes (with
+the scene seed) to one candidate position and kind, and a candidate is kept only where the
+ground texture's road distance allows it (poles and trees on the verge close to the kerb,
+buildings well back from the road). The same scene therefore shows the same objects from every
+frame. Nothing is ever placed on the drivable area, so objects never hide painted lines from a
+camera on the road, only the far ground and sky.
+
+Boxes are drawn with the painter's algorithm (far to near, back faces culled), clipped at the
+camera's near plane and hazed with distance like the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from insmapper_ros.data.texture import GroundTexture, cell_values
+
+_CELL_M = 8.0  # one candidate object per cell of this size
+_NEAR_M = 0.1  # near clipping plane, metres in front of the camera
+_SHIFT = 3  # cv2 fixed-point bits
+
+_BUILDING_COLOURS = np.array([
+    [150.0, 90.0, 70.0], [185.0, 170.0, 145.0], [150.0, 150.0, 150.0], [110.0, 105.0, 100.0],
+    [200.0, 195.0, 185.0],
+])
+
+
+@dataclass(frozen=True)
+class Box:
+    """An upright box standing on (or floating above, for a tree crown) the ground.
+
+    Attributes:
+        center_xy: (2,) map x, y of the footprint centre, metres.
+        yaw: heading of the length axis in the ``map`` frame, radians.
+        length_m: extent along the heading, metres.
+        width_m: extent across the heading, metres.
+        height_m: vertical extent, metres.
+        base_m: height of the bottom face above the ground, metres.
+        rgb: (3,) base colour in [0, 255].
+    """
+
+    center_xy: np.ndarray
+    yaw: float
+    length_m: float
+    width_m: float
+    height_m: float
+    base_m: float
+    rgb: np.ndarray
+
+
+def _footprint(center: np.ndarray, yaw: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) footprint corners, counter-clockwise seen from above."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [0.5 * length, 0.5 * width]
+    return center + half @ np.array([[c, s], [-s, c]])
+
+
+def _candidate(u: np.ndarray, center: np.ndarray, distance: float,
+               density: np.ndarray) -> list[Box]:
+    """The object(s) one cell's uniforms ``u`` (8,) give at a point this far from the road.
+
+    ``density`` (3,) is the scene's probability of a pole, tree and building per cell.
+    """
+    yaw = float(u[3] * np.pi)
+    if 0.6 <= distance <= 2.5 and u[2] < density[0]:  # pole (street light, sign post)
+        grey = 80.0 + 70.0 * u[4]
+        return [Box(center, yaw, 0.22, 0.22, 4.0 + 4.0 * u[5], 0.0, np.full(3, grey))]
+    if 1.0 <= distance <= 4.0 and u[2] < density[1]:  # tree: trunk and crown
+        trunk = 2.2 + 1.5 * u[5]
+        crown = 2.0 + 2.5 * u[6]
+        green = np.array([55.0, 85.0, 40.0]) * (0.7 + 0.6 * u[4])
+        return [Box(center, yaw, 0.35, 0.35, trunk, 0.0, np.array([90.0, 70.0, 55.0])),
+                Box(center, yaw, crown, crown, 1.5 + 2.5 * u[7], trunk, green)]
+    if distance >= 12.0 and u[2] < density[2]:  # building
+        length, width = 8.0 + 14.0 * u[5], 6.0 + 8.0 * u[6]
+        if distance < 0.5 * np.hypot(length, width) + 2.0:
+            return []
+        colour = _BUILDING_COLOURS[int(u[4] * len(_BUILDING_COLOURS)) % len(_BUILDING_COLOURS)]
+        return [Box(center, yaw, length, width, 4.0 + 16.0 * u[7], 0.0,
+                    colour * (0.8 + 0.4 * u[0]))]
+    return []
+
+
+def place_boxes(texture: GroundTexture, scene_seed: int, center_xy: np.ndarray,
+                radius_m: float) -> list[Box]:
+    """World-anchored roadside objects within ``radius_m`` of a point.
+
+    Args:
+        texture: ground texture with ``road_distance_m``; objects are placed only where it
+            knows the distance to the road.
+        scene_seed: scene seed.
+        center_xy: (2,) map x, y (the ego), metres.
+        radius_m: placement radius, metres.
+
+    Returns:
+        Boxes whose footprints stay off the drivable area.
+    """
+    if texture.road_distance_m is None:
+        return []
+    lo = np.floor((np.asarray(center_xy) - radius_m) / _CELL_M).astype(int)
+    hi = np.floor((np.asarray(center_xy) + radius_m) / _CELL_M).astype(int)
+    ix, iy = np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1)
+    # (8, ny, nx) uniforms per cell, from 8 hash streams.
+    u = np.stack([0.5 * (cell_values(ix, iy, scene_seed * 16 + k + 11) + 1.0)
+                  for k in range(8)])
+    gx, gy = np.meshgrid(ix, iy)
+    points = np.stack([(gx + u[0]) * _CELL_M, (gy + u[1]) * _CELL_M], axis=-1).reshape(-1, 2)
+    u = u.reshape(8, -1)
+    distance = texture.road_distance_at(points)
+    # Per scene: rural (few objects) to dense urban.
+    density = 0.5 * (cell_values(np.arange(3), np.zeros(1), scene_seed * 16 + 7)[0] + 1.0)
+    density *= np.array([0.35, 0.45, 0.5])
+    boxes = []
+    for i in np.flatnonzero(np.isfinite(distance)):
+        for box in _candidate(u[:, i], points[i], float(distance[i]), density):
+            corners = _footprint(box.center_xy, box.yaw, box.length_m, box.width_m)
+            if np.all(texture.road_distance_at(corners) > 0.3):
+                boxes.append(box)
+    return boxes
+
+
+def _clip_near(points: np.ndarray) -> np.ndarray:
+    """Clip a convex polygon (N, 3) in optical coordinates to z >= _NEAR_M."""
+    out = []
+    for a, b in zip(points, np.roll(points, -1, axis=0), strict=True):
+        a_in, b_in = a[2] >= _NEAR_M, b[2] >= _NEAR_M
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (_NEAR_M - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out)
+
+
+def draw_boxes(image: np.ndarray, boxes: list[Box], intrinsics: np.ndarray,
+               map_from_optical: np.ndarray, ground_normal: np.ndarray, ground_offset: float,
+               haze_rgb: np.ndarray, fade_m: tuple[float, float],
+               sun_direction: np.ndarray) -> None:
+    """Draw boxes into one camera image (in place).
+
+    Args:
+        image: (H, W, 3) uint8 RGB, modified in place.
+        boxes: boxes to draw.
+        intrinsics: (3, 3) camera K.
+        map_from_optical: (4, 4) camera pose.
+        ground_normal: (3,) unit normal of the camera's ground plane (``map`` frame).
+        ground_offset: plane offset, ``normal . p = offset``.
+        haze_rgb: (3,) colour objects fade into with distance.
+        fade_m: (start, end) of the haze, metres; boxes beyond the end are skipped.
+        sun_direction: (3,) unit vector towards the sun (``map`` frame) for face shading.
+    """
+    origin = map_from_optical[:3, 3]
+    optical_from_map = np.linalg.inv(map_from_optical)
+    distances = [float(np.linalg.norm(b.center_xy - origin[:2])) for b in boxes]
+    for dist, box in sorted(zip(distances, boxes, strict=True), key=lambda p: -p[0]):
+        if dist - 0.5 * np.hypot(box.length_m, box.width_m) > fade_m[1]:
+            continue
+        foot = _footprint(box.center_xy, box.yaw, box.length_m, box.width_m)
+        # Ground height under the centre on the camera's plane n . p = offset.
+        cx, cy = box.center_xy
+        z0 = (ground_offset - ground_normal[0] * cx - ground_normal[1] * cy) / ground_normal[2]
+        bottom = np.column_stack([foot, np.full(4, z0 + box.base_m)])
+        top = bottom + [0.0, 0.0, box.height_m]
+        faces = [(np.array([bottom[i], bottom[(i + 1) % 4], top[(i + 1) % 4], top[i]]))
+                 for i in range(4)] + [top]
+        fog = float(np.clip((dist - fade_m[0]) / max(fade_m[1] - fade_m[0], 1e-6), 0.0, 1.0))
+        for face in faces:
+            normal = np.cross(face[1] - face[0], face[2] - face[0])
+            normal /= np.linalg.norm(normal)
+            if normal @ (face.mean(axis=0) - origin) >= 0:
+                continue  # back face
+            light = 0.55 + 0.45 * max(0.0, float(normal @ sun_direction))
+            colour = box.rgb * light
+            colour = colour + fog * (haze_rgb - colour)
+            optical = _clip_near(face @ optical_from_map[:3, :3].T + optical_from_map[:3, 3])
+            if len(optical) < 3:
+                continue
+            pixels = optical @ intrinsics.T
+            pixels = pixels[:, :2] / pixels[:, 2:3]
+            fixed = np.round(pixels * (1 << _SHIFT)).astype(np.int64)
+            fixed = np.clip(fixed, -(2 ** 28), 2 ** 28).astype(np.int32)
+            cv2.fillConvexPoly(image, fixed, tuple(float(c) for c in colour), cv2.LINE_AA,
+                               _SHIFT)
