@@ -10,11 +10,16 @@ Layouts (``kind``):
   so that the centerline graph branches and splits at the junction.
 - ``corridor``: a main road through two junctions (T or 4-way each) 30-110 m apart.
 
-Every road has 2.8-3.8 m lanes, optional paved verges (0.3-2.5 m), often driveway notches in
-the kerbs (Pittsburgh streets are full of them), and paint drawn from solid /
-dashed white lane lines, solid / dashed / double yellow or no centre line and optional edge
-lines; paint stops at crossings and before the junction. Lanes are split into 25-60 m segments
-like Argoverse 2 lane segments, linked through successors / predecessors.
+Every road has 2.8-3.8 m lanes, optional paved verges (0.3-2.5 m; with edge lines often bike
+lanes, which are lanes of the graph as in Argoverse 2), often driveway notches in the kerbs
+(Pittsburgh streets are full of them), sometimes a painted median that becomes a left-turn
+pocket lane before a junction (a branch of the centerline graph mid-road), and paint drawn
+from solid / dashed white lane lines, solid / dashed / double yellow or no centre line and
+optional edge lines; paint stops at crossings and before the junction. Lanes are split into
+25-60 m segments like Argoverse 2 lane segments, linked through successors / predecessors.
+
+Not modelled: hills (the ground is flat), one-way junction arms, lane drops, roundabouts,
+stop lines, parked cars.
 
 The ego follows a lane centre (a random route through the lane graph, with a small smooth
 lateral wander) at 5-15 m/s; base_link is at ground level (z = 0), flat ground. Junction drives
