@@ -27,6 +27,7 @@ from insmapper_ros.data.convert_nuscenes import convert_scene
 from insmapper_ros.data.nuscenes_source import open_nuscenes
 from insmapper_ros.data.nuscenes_writer import write_nuscenes
 from insmapper_ros.data.scene_bag import SceneSummary
+from insmapper_ros.errors import DataError
 
 DEFAULT_SEED = 3
 DEFAULT_SAMPLES = 40
@@ -51,6 +52,8 @@ def make_sample(out_bag: Path, dataset_dir: Path, *, seed: int = DEFAULT_SEED,
     from insmapper_ros.data.renderer import Renderer
     from insmapper_ros.data.rigs import nuscenes_rig
 
+    if Path(out_bag).exists() and not overwrite:
+        raise DataError(f'bag {str(out_bag)!r} already exists (pass overwrite / --overwrite)')
     rig = nuscenes_rig(width, height)
     world = generate_world(seed, rig, num_poses=num_samples, interval_s=0.5, kind=kind)
     renderer = Renderer(rig)
