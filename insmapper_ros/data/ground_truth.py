@@ -132,9 +132,7 @@ class GroundTruthBuilder:
 
         patch = box(r.x_min, r.y_min, r.x_max, r.y_max)
         out: list[MapElement] = []
-        dividers = [to_base(d.points) for d in self.vector_map.dividers
-                    if len(d.points) >= 2 and _near(d.points, origin, self._radius)]
-        for line in dividers:
+        for line in nearby([d.points for d in self.vector_map.dividers]):
             for piece in _line_pieces(LineString(line).intersection(patch)):
                 out.append(_element(Category.DIVIDER, piece, n_points))
         for piece in _ring_pieces(nearby(self.vector_map.crossings), patch,
