@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--sweeps', type=int, default=0,
                         help='camera sweeps between keyframes (0: keyframes only)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    parser.add_argument('--check', action='store_true',
+                        help='regenerate into a temp folder and compare byte for byte with '
+                             '--out instead of writing it (exit 1 on a difference)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     return parser
 
@@ -103,28 +106,41 @@ def main(argv: list[str] | None = None) -> int:
     from insmapper_ros.errors import InsMapperError
 
     args = build_parser().parse_args(argv)
-    tmp = None
-    dataset = args.dataset
-    if dataset is None:
-        tmp = tempfile.mkdtemp(prefix='insmapper-sample-')
-        dataset = Path(tmp)
+    tmp = tempfile.mkdtemp(prefix='insmapper-sample-')
+    dataset = args.dataset if args.dataset is not None else Path(tmp) / 'dataset'
+    out = Path(tmp) / args.out.name if args.check else args.out
     try:
         with tqdm(total=args.samples, unit='sample', disable=args.quiet,
                   file=sys.stderr) as bar:
-            summary = make_sample(args.out, dataset, seed=args.seed, num_samples=args.samples,
+            summary = make_sample(out, dataset, seed=args.seed, num_samples=args.samples,
                                   width=args.width, height=args.height, quality=args.quality,
                                   kind=args.kind, sweeps_per_sample=args.sweeps,
                                   overwrite=args.overwrite, progress=bar.update)
+        if args.check:
+            return _compare(out, args.out)
     except InsMapperError as err:
         print(f'error: {err}', file=sys.stderr)
         return 1
     finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-    size = sum(p.stat().st_size for p in args.out.iterdir())
-    print(f'{args.out}: {summary.samples} samples, {summary.images} images, '
+        shutil.rmtree(tmp, ignore_errors=True)
+    size = sum(p.stat().st_size for p in out.iterdir())
+    print(f'{out}: {summary.samples} samples, {summary.images} images, '
           f'{size / 1e6:.1f} MB, {summary.seconds:.1f} s to convert')
     return 0
+
+
+def _compare(regenerated: Path, committed: Path) -> int:
+    """0 when both bag folders hold the same files with the same bytes, else 1 (printed)."""
+    if not committed.is_dir():
+        print(f'error: no bag at {committed} to check against', file=sys.stderr)
+        return 1
+    names = sorted({p.name for p in regenerated.iterdir()} | {p.name for p in committed.iterdir()})
+    differ = [n for n in names if not (regenerated / n).is_file() or not (committed / n).is_file()
+              or (regenerated / n).read_bytes() != (committed / n).read_bytes()]
+    for name in names:
+        print(f'  {"DIFFERS" if name in differ else "same   "}  {committed / name}')
+    print('identical' if not differ else f'{len(differ)} file(s) differ')
+    return 1 if differ else 0
 
 
 if __name__ == '__main__':
