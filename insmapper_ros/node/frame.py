@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,13 +84,23 @@ class FrameAssembler:
     Args:
         cameras: camera names in model order.
         extrinsics: lookup of ``base_from_optical`` per camera (TF store or calibration file).
+        decode_threads: threads decoding the cameras of a set in parallel (0 or 1: inline).
     """
 
-    def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup) -> None:
+    def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
+                 decode_threads: int = 0) -> None:
         self._cameras = cameras
         self._extrinsics = extrinsics
         self._lock = threading.Lock()
         self._intrinsics: dict[str, Intrinsics | str] = {}
+        # OpenCV's decoder releases the GIL, so the cameras decode in parallel.
+        self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
+                      if decode_threads > 1 else None)
+
+    def close(self) -> None:
+        """Stop the decode threads."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
 
     def set_camera_info(self, camera: str, msg: object) -> str | None:
         """Store a CameraInfo for ``camera``; returns the reason it is invalid, or None.
@@ -115,20 +126,23 @@ class FrameAssembler:
         Raises:
             FrameFaults: listing each camera that is unusable (all are checked).
         """
-        faults: list[CameraFault] = []
-        images, ks, extrinsics = [], [], []
-        for camera, msg in zip(synced.cameras, synced.messages, strict=True):
-            try:
-                rgb, k, base_from_optical = self._camera_inputs(camera, msg)
-            except _Fault as fault:
-                faults.append(CameraFault(camera, fault.kind, fault.message))
-                continue
-            images.append(rgb)
-            ks.append(k)
-            extrinsics.append(base_from_optical)
+        pairs = list(zip(synced.cameras, synced.messages, strict=True))
+        if self._pool is None:
+            results = [self._checked(camera, msg) for camera, msg in pairs]
+        else:
+            results = list(self._pool.map(lambda pair: self._checked(*pair), pairs))
+        faults = [r for r in results if isinstance(r, CameraFault)]
         if faults:
             raise FrameFaults(faults)
-        return FrameInputs(synced.stamp_ns, synced.cameras, images, ks, extrinsics)
+        return FrameInputs(synced.stamp_ns, synced.cameras, [r[0] for r in results],
+                           [r[1] for r in results], [r[2] for r in results])
+
+    def _checked(self, camera: str,
+                 msg: object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
+        try:
+            return self._camera_inputs(camera, msg)
+        except _Fault as fault:
+            return CameraFault(camera, fault.kind, fault.message)
 
     def _camera_inputs(self, camera: str,
                        msg: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

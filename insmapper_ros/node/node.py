@@ -15,6 +15,7 @@ publish, on the monotonic wall clock (never sim time).
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -114,7 +115,8 @@ class InsMapperNode(Node):
 
         self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s))
         self._sync_lock = threading.Lock()
-        self._assembler = FrameAssembler(p.cameras, self._extrinsics)
+        self._assembler = FrameAssembler(p.cameras, self._extrinsics,
+                                         decode_threads=min(len(p.cameras), os.cpu_count() or 1))
         self._counters = Counters()
         self._recent_faults = Counters()
         self._last_failure = ''
@@ -256,18 +258,20 @@ class InsMapperNode(Node):
         model_ms = (time.monotonic_ns() - start_ns) / 1e6
         elements = [e if e.frame_id == p.frame_id else dataclasses.replace(e, frame_id=p.frame_id)
                     for e in elements]
-        markers = (elements_to_markers(elements, self._types, synced.stamp_ns, p.frame_id)
-                   if p.output_markers else None)
+        msg = elements_to_msg(elements, self._types, synced.stamp_ns, p.frame_id)
+        # Measured just before publishing, so message building counts as processing time.
         publish_ns = time.monotonic_ns()
         processing_ms = (publish_ns - synced.last_receipt_ns) / 1e6
-        msg = elements_to_msg(elements, self._types, synced.stamp_ns, p.frame_id, processing_ms)
+        msg.processing_time_ms = processing_ms
         self._pub_elements.publish(msg)
-        if markers is not None:
-            self._pub_markers.publish(markers)
         self._outputs += 1
         self._output_rate.tick(publish_ns)
         self._latency.add_ms(processing_ms)
         self._model_time.add_ms(model_ms)
+        # Markers are for people: built after the typed map is out, off its latency path.
+        if p.output_markers:
+            self._pub_markers.publish(
+                elements_to_markers(elements, self._types, synced.stamp_ns, p.frame_id))
 
     def _on_worker_error(self, synced: SyncedSet, err: BaseException) -> None:
         self._skipped += 1
@@ -319,4 +323,5 @@ class InsMapperNode(Node):
         worker = getattr(self, '_worker', None)
         if worker is not None:
             worker.stop(timeout_s=10.0)
+            self._assembler.close()
         super().destroy_node()

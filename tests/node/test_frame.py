@@ -45,16 +45,17 @@ def synced(messages):
                      receipts_ns=(0, 0))
 
 
-def assembler(types, extrinsics=None):
-    asm = FrameAssembler(CAMS, extrinsics or make_extrinsics())
+def assembler(types, extrinsics=None, decode_threads=0):
+    asm = FrameAssembler(CAMS, extrinsics or make_extrinsics(), decode_threads)
     for cam in CAMS:
         info = intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x')
         assert asm.set_camera_info(cam, info) is None
     return asm
 
 
-def test_good_set_gives_inputs_in_camera_order(types):
-    asm = assembler(types)
+@pytest.mark.parametrize('decode_threads', [0, 2])
+def test_good_set_gives_inputs_in_camera_order(types, decode_threads):
+    asm = assembler(types, decode_threads=decode_threads)
     rgb0, m0 = image(types, 0)
     rgb1, m1 = image(types, 1)
     frame = asm.assemble(synced([m0, m1]))
@@ -77,8 +78,9 @@ def kinds(err):
     return [(f.camera, f.kind) for f in err.value.faults]
 
 
-def test_corrupt_jpeg_names_camera(types):
-    asm = assembler(types)
+@pytest.mark.parametrize('decode_threads', [0, 2])
+def test_corrupt_jpeg_names_camera(types, decode_threads):
+    asm = assembler(types, decode_threads=decode_threads)
     bad = encoded_to_compressed_msg(b'\xff\xd8 not a jpeg', types, 0, 'x')
     with pytest.raises(FrameFaults) as err:
         asm.assemble(synced([image(types, 0)[1], bad]))
