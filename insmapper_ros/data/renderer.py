@@ -385,7 +385,6 @@ class Renderer:
             dir_y = r[1, 0] * a + r[1, 1] * b + r[1, 2]
             sky = render_sky(dir_x, dir_y, w[r0:r1] / rays.ray_norm[r0:r1], scene.style,
                              scene.skyline, -abs(height) / self.max_distance_m)
-            sky = np.clip(sky, 0, 255).astype(np.uint8)
             # Far ground fades into whatever lies behind it (haze or skyline).
             haze = fog[r0:r1].astype(np.float32)
             image[r0:r1] = cv2.blendLinear(sky, image[r0:r1], haze, 1.0 - haze)

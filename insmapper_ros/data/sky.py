@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from insmapper_ros.data.appearance import SceneAppearance
 
-_SKYLINE_BINS = 2048  # azimuth resolution of the skyline profile
+_SKYLINE_BINS = 2048  # azimuth resolution of the skyline profile, from map +x counter-clockwise
 
 
 @dataclass(frozen=True)
@@ -23,21 +24,27 @@ class Skyline:
 
     Attributes:
         tops: (_SKYLINE_BINS,) float32 tan of the top elevation per azimuth bin (< 0: no block).
-        shade: (_SKYLINE_BINS,) float32 brightness factor of each block.
+        block: (_SKYLINE_BINS,) uint8 index of the block each bin belongs to.
+        shade: (n_blocks,) float32 brightness factor of each block (n_blocks <= 64).
     """
 
     tops: np.ndarray
+    block: np.ndarray
     shade: np.ndarray
 
 
 def sample_skyline(rng: np.random.Generator, style: SceneAppearance) -> Skyline:
-    """Draw a skyline of 20-60 blocks, about a quarter of them gaps of open sky."""
-    cuts = np.sort(rng.uniform(0.0, 1.0, rng.integers(20, 60)))
+    """Draw a skyline of 20-60 blocks, about a quarter of them gaps of open sky.
+
+    Bin ``i`` covers azimuths ``[i, i + 1) * 2 pi / _SKYLINE_BINS`` from ``map`` +x.
+    """
+    cuts = np.sort(rng.uniform(0.0, 1.0, rng.integers(20, 60)))  # <= 60 blocks: uint8 ids
     block = np.searchsorted(cuts, np.linspace(0.0, 1.0, _SKYLINE_BINS, endpoint=False))
     heights = style.skyline_height * rng.uniform(0.2, 1.6, len(cuts) + 1)
     heights[rng.random(len(cuts) + 1) < 0.25] = -1.0
     shade = rng.uniform(0.6, 1.3, len(cuts) + 1)
-    return Skyline(heights[block].astype(np.float32), shade[block].astype(np.float32))
+    return Skyline(heights[block].astype(np.float32), block.astype(np.uint8),
+                   shade.astype(np.float32))
 
 
 def render_sky(dir_x: np.ndarray, dir_y: np.ndarray, sine: np.ndarray, style: SceneAppearance,
@@ -54,15 +61,25 @@ def render_sky(dir_x: np.ndarray, dir_y: np.ndarray, sine: np.ndarray, style: Sc
             horizon, where the drawn ground ends).
 
     Returns:
-        (h, W, 3) float32 RGB in [0, 255].
+        (h, W, 3) uint8 RGB.
     """
-    zenith = style.sky_zenith_rgb.astype(np.float32)
-    horizon = style.sky_horizon_rgb.astype(np.float32)
-    up = np.clip(sine * 2.5, 0.0, 1.0) ** 0.8
-    image = horizon + up[..., None] * (zenith - horizon)
-    bins = ((np.arctan2(dir_y, dir_x) + np.pi) * (_SKYLINE_BINS / (2 * np.pi))).astype(np.int32)
-    bins %= _SKYLINE_BINS
-    tan_elevation = sine / np.sqrt(np.maximum(1.0 - sine * sine, 1e-6))
-    solid = (tan_elevation > skyline_base) & (tan_elevation < skyline.tops[bins])
-    building = style.skyline_rgb.astype(np.float32) * skyline.shade[bins][..., None]
-    return np.where(solid[..., None], building, image)
+    # One uint8 palette index per pixel, then one LUT: 0-127 the sky gradient from the horizon
+    # up, 128 + k the skyline block k.
+    up = np.clip(sine * np.float32(2.5), 0.0, 1.0)
+    up *= 2.0 - up  # ease out: the blue deepens quickly above the horizon haze
+    index = (up * np.float32(127.0)).astype(np.uint8)
+    # cv2.phase is atan2(y, x) in [0, 2 pi), several times faster than numpy's.
+    angle = cv2.phase(np.ascontiguousarray(dir_x), np.ascontiguousarray(dir_y))
+    bins = (angle * np.float32(_SKYLINE_BINS / (2 * np.pi))).astype(np.int32)
+    bins[bins >= _SKYLINE_BINS] = 0
+    # Compare sines, not tangents: tan -> sin per bin is cheaper than per pixel.
+    top_sine = skyline.tops / np.sqrt(1.0 + skyline.tops ** 2)
+    base_sine = np.float32(skyline_base / np.sqrt(1.0 + skyline_base ** 2))
+    solid = (sine > base_sine) & (sine < top_sine[bins])
+    index[solid] = 128 + skyline.block[bins[solid]]
+    palette = np.zeros((256, 3))
+    t = np.linspace(0.0, 1.0, 128)[:, None]
+    palette[:128] = style.sky_horizon_rgb + t * (style.sky_zenith_rgb - style.sky_horizon_rgb)
+    palette[128:128 + len(skyline.shade)] = style.skyline_rgb * skyline.shade[:, None]
+    lut = np.clip(np.round(palette), 0, 255).astype(np.uint8)[None]  # (1, 256, 3)
+    return cv2.LUT(cv2.cvtColor(index, cv2.COLOR_GRAY2RGB), lut)

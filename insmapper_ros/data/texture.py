@@ -330,5 +330,8 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
 
     shade_full = cv2.resize(shade, (side, side), interpolation=cv2.INTER_LINEAR)
     shade_full += style.grain * grain
-    image = cv2.multiply(image, cv2.cvtColor(shade_full, cv2.COLOR_GRAY2RGB), dtype=cv2.CV_8U)
+    # Shade in 1/128 steps as uint8 (factors up to 2): 8-bit channel operations are several
+    # times faster than float32 ones on a texture of millions of pixels.
+    shade_u8 = np.clip(shade_full * 128.0, 0.0, 255.0).astype(np.uint8)
+    image = cv2.multiply(image, cv2.cvtColor(shade_u8, cv2.COLOR_GRAY2RGB), scale=1.0 / 128.0)
     return GroundTexture(image, origin, resolution_m, road_distance)
