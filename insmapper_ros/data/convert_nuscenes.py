@@ -73,6 +73,8 @@ def convert_scene(nusc, scene_name: str, out_bag: Path, *, sweeps: bool = False,
     """
     scene = find_scene(nusc, scene_name)
     samples = list(iter_samples(nusc, scene))
+    if not samples or not samples[0].images:
+        raise DataError(f'scene {scene_name!r} has no samples with camera images')
     images = (iter_sweep_images(nusc, scene) if sweeps
               else [im for s in samples for im in s.images])
     rig = Rig(f'nuscenes-{scene_name}', tuple(im.camera_model for im in samples[0].images))

@@ -11,7 +11,7 @@ import pytest
 
 from insmapper_ros.bags import bag_topics, iter_messages, read_ground_truth, read_rig
 from insmapper_ros.data.av2 import load_av2_map, load_av2_poses, load_av2_rig
-from insmapper_ros.data.convert_av2 import main
+from insmapper_ros.data.convert_av2 import main, sample_stamps, scaled_rig
 from insmapper_ros.data.ground_truth import GroundTruthBuilder
 from insmapper_ros.data.nuscenes_writer import interpolate_pose
 from insmapper_ros.data.rigs import AV2_RING_CAMERAS
@@ -21,8 +21,8 @@ from msg_conversions.transform import transform_to_matrix
 AV2_DATA = Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'av2'
 SENSOR_LOG = AV2_DATA / '7fab2350-7eaf-3b7e-a39d-6937a4c1bede'
 SCENARIO_LOG = AV2_DATA / '0a1e6f0a-1817-4a98-b02e-db8c9327d151'
-pytestmark = pytest.mark.skipif(not SENSOR_LOG.is_dir(),
-                                reason=f'AV2 test logs not found at {AV2_DATA}')
+needs_av2 = pytest.mark.skipif(not SENSOR_LOG.is_dir(),
+                               reason=f'AV2 test logs not found at {AV2_DATA}')
 
 
 def _run(argv):
@@ -59,6 +59,7 @@ def converted(tmp_path_factory):
     return log, root / 'bags' / log.name, out
 
 
+@needs_av2
 def test_layout_stamps_bytes_and_poses(converted):
     log, bag, out = converted
     assert ' 0 skipped,' in out
@@ -83,6 +84,7 @@ def test_layout_stamps_bytes_and_poses(converted):
     assert images == 4 * 7
 
 
+@needs_av2
 def test_tf_static_composes_to_calibration_and_ground_truth_round_trips(converted):
     log, bag, _ = converted
     rig = read_rig(bag)
@@ -103,6 +105,7 @@ def test_tf_static_composes_to_calibration_and_ground_truth_round_trips(converte
             np.testing.assert_allclose(a.points_m, b.points_m, atol=1e-6)
 
 
+@needs_av2
 def test_all_images_missing_and_corrupt(tmp_path):
     log = make_sensor_log(tmp_path, seconds=1.1)
     code, _, _ = _run([str(log), '--out', str(tmp_path / 'all'), '--all-images', '--quiet'])
@@ -125,6 +128,7 @@ def test_all_images_missing_and_corrupt(tmp_path):
     assert code == 1 and 'ring_side_left' in err
 
 
+@needs_av2
 def test_bad_inputs(tmp_path):
     code, _, err = _run([str(tmp_path / 'nope'), '--out', str(tmp_path / 'o')])
     assert code == 1 and 'not found' in err
@@ -135,7 +139,7 @@ def test_bad_inputs(tmp_path):
     assert exc.value.code == 0
 
 
-@pytest.mark.skipif(not SCENARIO_LOG.is_dir(), reason='AV2 scenario log not found')
+@pytest.mark.skipif(not SCENARIO_LOG.is_dir(), reason=f'AV2 scenario log not found at {AV2_DATA}')
 def test_render_mode_for_a_log_without_images(tmp_path):
     code, out, err = _run([str(SCENARIO_LOG), '--render', '--scale', '0.05',
                            '--max-samples', '2', '--out', str(tmp_path), '--quiet'])
@@ -148,3 +152,22 @@ def test_render_mode_for_a_log_without_images(tmp_path):
     assert topics['/ground_truth/map_elements'].count == 2
     assert all(topics[f'/cameras/{c}/image_rect/compressed'].count == 2
                for c in AV2_RING_CAMERAS)
+
+
+def test_sample_stamps_pick_the_nearest_without_repeats():
+    stamps = np.arange(0, 2_000_000_000, 50_000_000, dtype=np.int64) + 3
+    assert sample_stamps(stamps, 0.5) == [3, 500_000_003, 1_000_000_003, 1_500_000_003]
+    assert sample_stamps(np.array([0, 10], dtype=np.int64), 0.5) == [0]
+
+
+def test_scaled_rig_keeps_field_of_view_and_extrinsics():
+    from insmapper_ros.data.rigs import av2_ring_rig
+
+    rig = av2_ring_rig()
+    half = scaled_rig(rig, 0.5)
+    for a, b in zip(rig.cameras, half.cameras, strict=True):
+        assert (b.width, b.height) == (round(a.width / 2), round(a.height / 2))
+        fov = 2 * np.arctan(a.width / 2 / a.intrinsics[0, 0])
+        np.testing.assert_allclose(2 * np.arctan(b.width / 2 / b.intrinsics[0, 0]), fov,
+                                   rtol=1e-3)
+        np.testing.assert_array_equal(a.base_from_optical, b.base_from_optical)
