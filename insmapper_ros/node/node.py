@@ -258,6 +258,8 @@ class InsMapperNode(Node):
         model_ms = (time.monotonic_ns() - start_ns) / 1e6
         elements = [e if e.frame_id == p.frame_id else dataclasses.replace(e, frame_id=p.frame_id)
                     for e in elements]
+        if not self._running:  # shutting down while the model ran: publishers are going
+            return
         msg = elements_to_msg(elements, self._types, synced.stamp_ns, p.frame_id)
         # Measured just before publishing, so message building counts as processing time.
         publish_ns = time.monotonic_ns()
