@@ -72,3 +72,27 @@ def test_missing_table_and_map(tmp_path, root):
         open_nuscenes(copy, 'v1.0-mini')
     with pytest.raises(DataError, match='singapore-onenorth.json'):
         load_nuscenes_map(root, 'singapore-onenorth')
+
+
+def test_map_reader_tolerates_real_map_quirks(tmp_path, root):
+    """Real maps have segment types such as NIL and lanes without an arcline path."""
+    import json
+
+    shutil.copytree(root / 'maps', tmp_path / 'maps')
+    path = tmp_path / 'maps' / 'expansion' / 'boston-seaport.json'
+    data = json.loads(path.read_text())
+    solid = [d for d in data['lane_divider']
+             if d['lane_divider_segments'][0]['segment_type'] == 'SINGLE_SOLID_WHITE']
+    for segment in solid[0]['lane_divider_segments']:
+        segment['segment_type'] = 'NIL'
+    dropped = data['lane'][0]['token']
+    del data['arcline_path_3'][dropped]
+    path.write_text(json.dumps(data))
+    loaded = load_nuscenes_map(tmp_path, 'boston-seaport')
+    styles = sorted((d.style, d.color, d.double) for d in loaded.dividers)
+    assert styles == [('dashed', 'white', False)] * 2 + [('solid', 'yellow', True)]
+    assert dropped not in {lane.id for lane in loaded.lanes}
+    assert len(loaded.lanes) == len(data['lane']) + len(data['lane_connector']) - 1
+    path.write_text('{"version": "1.3"')  # truncated JSON
+    with pytest.raises(DataError, match='boston-seaport.json'):
+        load_nuscenes_map(tmp_path, 'boston-seaport')
