@@ -9,6 +9,8 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
+from node_harness import CAMS, PERIOD_NS, T0, FakeMapper, Harness  # noqa: E402
+
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.image import encoded_to_compressed_msg, rgb_to_image_msg  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
@@ -16,7 +18,6 @@ from msg_conversions.transform import (  # noqa: E402
     matrix_to_transform_stamped,
     transforms_to_tf_message,
 )
-from tests.node.harness import CAMS, PERIOD_NS, T0, FakeMapper, Harness  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -274,11 +275,11 @@ def test_clock_jumping_back_restarts_synchronisation():
 
 def test_parameter_types_are_checked_by_the_validator():
     import rclpy
+    from node_harness import LoadedMapper
     from rclpy.parameter import Parameter
 
     from insmapper_ros.node.errors import NodeStartError
     from insmapper_ros.node.node import InsMapperNode
-    from tests.node.harness import LoadedMapper
 
     h = Harness(FakeMapper(), params={'output.score_threshold': 0, 'diagnostics.period_s': 1})
     try:

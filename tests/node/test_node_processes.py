@@ -18,10 +18,11 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
+from node_bags import CAMS, frame_stamps, make_bag  # noqa: E402
+
 from insmapper_ros.bags import iter_messages  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
 from msg_conversions.time import stamp_to_ns  # noqa: E402
-from tests.node.bagmaker import CAMS, frame_stamps, make_bag  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -178,7 +179,7 @@ def test_sample_bag_lockstep_every_set_one_output(tmp_path, ros_env):
 
 
 def test_paced_replay_publishes_clock_and_keeps_log_time_pace(tmp_path, ros_env):
-    from tests.node.bagmaker import PERIOD_NS, T0
+    from node_bags import PERIOD_NS, T0
     frames = 10
     bag = make_bag(tmp_path / 'scene', frames=frames)
     node = start_node(ros_env, write_params(tmp_path / 'params.yaml'))
