@@ -233,8 +233,13 @@ def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneA
 
 
 def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
-           shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Zones (rows, cols) uint8: 0 road, 1 kerb, 2 sidewalk, 3 verge; and road distance, metres."""
+           shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Material zones of the texture.
+
+    Returns:
+        ``(zone, distance, coverage)``: (rows, cols) uint8 zone (0 road, 1 kerb, 2 sidewalk,
+        3 verge), float32 distance to the road in metres, uint8 anti-aliased road coverage.
+    """
     road = np.zeros(shape, dtype=np.uint8)
     polys = []
     for ring in vector_map.drivable_areas:
@@ -248,14 +253,48 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
         # Each polygon separately: fillPoly of a list uses even-odd filling, which would cut
         # holes where neighbouring drivable polygons overlap.
         for poly in polys:
-            cv2.fillPoly(road, [poly], 255, cv2.LINE_8, _SHIFT)
+            cover = np.zeros(shape, dtype=np.uint8)
+            cv2.fillPoly(cover, [poly], 255, cv2.LINE_AA, _SHIFT)
+            np.maximum(road, cover, out=road)
     # Distance to the road in metres, outside it (0 inside). The kerb is found from the union
     # of all drivable polygons, so seams between adjacent polygons get no kerb.
-    dist = cv2.distanceTransform(255 - road, cv2.DIST_L2, 3) * texture.resolution_m
+    outside = np.where(road >= 128, 0, 255).astype(np.uint8)
+    dist = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dist *= texture.resolution_m
     zone = (dist > 0).astype(np.uint8)
     zone += dist > style.kerb_width_m
     zone += dist > style.kerb_width_m + style.sidewalk_width_m
-    return zone, dist
+    return zone, dist, road
+
+
+def _soften_edges(image: np.ndarray, colours: np.ndarray, coverage: np.ndarray,
+                  dist: np.ndarray, style: SceneAppearance, resolution_m: float) -> None:
+    """Blend the material edges over about one texel (in place).
+
+    Without it the staircase of the raster shows where the texture is magnified near the camera.
+
+    Args:
+        image: (rows, cols, 3) uint8 zone colours.
+        colours: (4, 3) float zone colours (road, kerb, sidewalk, verge).
+        coverage: (rows, cols) uint8 anti-aliased road coverage.
+        dist: (rows, cols) float32 road distance, metres.
+        style: scene materials (band widths).
+        resolution_m: metres per texel.
+    """
+    flat = image.reshape(-1, 3)
+    # Road edge: the anti-aliased coverage mixes asphalt and kerb.
+    edge = np.flatnonzero((coverage.ravel() > 0) & (coverage.ravel() < 255))
+    frac = (coverage.ravel()[edge].astype(np.float32) / 255.0)[:, None]
+    flat[edge] = np.round(colours[1] + frac * (colours[0] - colours[1])).astype(np.uint8)
+    # Kerb -> sidewalk -> verge: a one-texel ramp of the distance around each threshold.
+    thresholds = (style.kerb_width_m, style.kerb_width_m + style.sidewalk_width_m)
+    for zone, threshold in zip((1, 2), thresholds, strict=True):
+        inner, outer = colours[zone], colours[zone + 1]
+        if style.sidewalk_width_m == 0 and zone == 1:
+            outer = colours[3]
+        ramp = np.flatnonzero(np.abs(dist.ravel() - threshold) < 0.5 * resolution_m)
+        frac = np.clip((dist.ravel()[ramp] - threshold) / resolution_m + 0.5, 0.0, 1.0)
+        flat[ramp] = np.round(inner + frac[:, None] * (outer - inner)).astype(np.uint8)
 
 
 def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: float,
@@ -292,11 +331,12 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
     origin = np.array(origin_px, dtype=np.float64) * resolution_m
     texture = GroundTexture(np.empty(0), origin, resolution_m)
 
-    zone, road_distance = _zones(vector_map, texture, style, shape)
+    zone, road_distance, coverage = _zones(vector_map, texture, style, shape)
+    colours = np.stack([style.asphalt_rgb, style.kerb_rgb, style.sidewalk_rgb, style.verge_rgb])
     lut = np.zeros((1, 256, 3), dtype=np.uint8)
-    lut[0, :4] = np.stack([style.asphalt_rgb, style.kerb_rgb, style.sidewalk_rgb,
-                           style.verge_rgb]).round()
+    lut[0, :4] = colours.round()
     image = cv2.LUT(cv2.cvtColor(zone, cv2.COLOR_GRAY2RGB), lut)  # (rows, cols, 3) uint8 materials
+    _soften_edges(image, colours, coverage, road_distance, style, resolution_m)
 
     # Smooth fields at 1/4 resolution (their features are >= 2 m = 40 px), upsampled.
     low_shape = ((side + _LOW - 1) // _LOW, (side + _LOW - 1) // _LOW)
