@@ -16,8 +16,10 @@ own stamps, ``calibrated_sensor`` (-> :class:`CameraModel`, ``base_link <- optic
 pose. nuScenes timestamps are microseconds; here they are nanoseconds (``* 1000``).
 
 numpy 2: the devkit declares numpy<2 but the functions used here (table loading, ``NuScenesMap``
-layers, ``extract_polygon`` / ``extract_line``, ``discretize_lane``) work on numpy 2.4 unchanged;
-no workaround was needed.
+layers, ``extract_polygon`` / ``extract_line``, ``discretize_lane``) and those MapTR-style code
+calls (``get_sample_data``, ``LidarPointCloud.from_file``, ``get_map_geom``, the explorer's
+``_get_layer_line``, ``get_map_mask``, ``get_closest_lane``) work on numpy 2.4 unchanged (tested
+in tests/data/test_nuscenes_writer.py); no workaround was needed.
 """
 
 from __future__ import annotations

@@ -200,3 +200,27 @@ def test_procedural_world_ground_truth_survives_the_nuscenes_map(tmp_path, seed,
             best = min(_chamfer(w.points_m, g.points_m) for g in got
                        if g.category == w.category and g.closed == w.closed)
             assert best < 1e-6, (w.class_name, best)
+
+
+def test_devkit_calls_used_by_maptr_work_on_numpy_2(dataset):
+    """The devkit declares numpy<2; the calls MapTR-style pipelines make still work here."""
+    from nuscenes.map_expansion.map_api import NuScenesMapExplorer
+    from nuscenes.utils.data_classes import LidarPointCloud
+
+    root, world, nusc = dataset
+    sample = nusc.sample[0]
+    path, boxes, intrinsic = nusc.get_sample_data(sample['data']['CAM_FRONT'])
+    assert path.endswith('.jpg') and boxes == [] and intrinsic.shape == (3, 3)
+    cloud = LidarPointCloud.from_file(nusc.get_sample_data_path(sample['data']['LIDAR_TOP']))
+    assert cloud.points.shape == (4, 0)
+    nusc_map = NuScenesMap(str(root), 'boston-seaport')
+    x, y = world.poses[0].map_from_base[:2, 3]
+    patch = (x, y, 60.0, 30.0)
+    layers = dict(nusc_map.get_map_geom(patch, 0.0, ['road_segment', 'lane', 'ped_crossing',
+                                                     'lane_divider', 'road_divider']))
+    assert all(layers[k] for k in ('road_segment', 'lane', 'lane_divider', 'road_divider'))
+    explorer = NuScenesMapExplorer(nusc_map)
+    assert explorer._get_layer_line(patch, 0.0, 'road_divider')
+    mask = nusc_map.get_map_mask(patch, 0.0, ['drivable_area'], (100, 200))
+    assert mask.shape == (1, 100, 200) and mask.any()
+    assert nusc_map.get_closest_lane(x, y) in nusc_map.connectivity
