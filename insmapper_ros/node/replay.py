@@ -204,11 +204,11 @@ def _prime(player: Player, log: Callable[[str], None]) -> None:
     wanted = [t for t in player.topics
               if t == names.TF_STATIC_TOPIC or t.endswith('/camera_info')]
     seen: set[str] = set()
-    for topic, _, log_time, raw in iter_serialized(player.config.bag, wanted):
+    for topic, _, _, raw in iter_serialized(player.config.bag, wanted):
         if topic in seen and topic != names.TF_STATIC_TOPIC:
             continue
         seen.add(topic)
-        player.publish_clock(log_time)
+        # No /clock here: the stream starts earlier, and /clock must never move back.
         player.publishers_by_topic[topic].publish(raw)
         if len(seen) == len(wanted):
             break

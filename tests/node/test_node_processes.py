@@ -90,6 +90,7 @@ def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
     assert 'missing 0' in replay.stdout
     assert code == 0 and 'Traceback' not in node_log, node_log  # clean SIGTERM shutdown
     assert 'FRESH WEIGHTS' in node_log
+    assert 'time jumped back' not in node_log  # /clock only moves forward during a replay
 
     elements = [m.msg for m in iter_messages(out_bag, ['/insmapper_node/map_elements'])]
     markers = [m.msg for m in iter_messages(out_bag, ['/insmapper_node/markers'])]
