@@ -165,8 +165,12 @@ def _check_pose(map_from_base: np.ndarray) -> np.ndarray:
 class Renderer:
     """Renders one RGB image per rig camera from a vector map and an ego pose.
 
-    Per-camera ray grids are cached at construction, so one renderer serves every frame of a rig.
-    Deterministic: the same map, pose and seeds give bit-identical images.
+    Per-camera ray grids are cached at construction, so one renderer serves every frame of a rig;
+    the ground texture of the last scene is reused while the ego stays within a few metres.
+    Deterministic: the same map, pose and seeds give bit-identical images from a fresh renderer
+    or after the same calls. A texture reused from a nearby pose is world-aligned and gives the
+    same image up to a few hazy far pixels (under 0.5 % off by more than 2 levels, tested).
+    Not thread-safe (the texture cache); use one renderer per process or thread.
 
     Args:
         rig: the camera rig; images come out in its camera order, each at its camera's size.
