@@ -40,6 +40,7 @@ from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.model.preprocess import preprocess_frame, resize_scale
 from insmapper_ros.training.augment import photometric_distortion
+from insmapper_ros.training.bev_seg import rasterise_elements
 from insmapper_ros.training.targets import Targets
 
 CACHE_VERSION = 1
@@ -75,12 +76,15 @@ class Sample:
         projections: (N, 4, 4) float32 base_link -> input pixels.
         targets: the permutation targets.
         index: dataset index of the frame.
+        bev_mask: (K_seg, X, Y) float32 0/1 rasterised GT when the model config has the
+            auxiliary BEV segmentation head (``aux.bev_seg_classes`` > 0), else None.
     """
 
     images: torch.Tensor
     projections: torch.Tensor
     targets: Targets
     index: int
+    bev_mask: torch.Tensor | None = None
 
 
 def collate(samples: Sequence[Sample]) -> tuple[torch.Tensor, torch.Tensor, list[Targets]]:
@@ -216,7 +220,13 @@ class BagDataset:
         targets = Targets.from_elements(frame.ground_truth, n_points=num_points,
                                         max_shifts=max(num_points - 1, 2), rng=rng,
                                         bev_range=bev_range_of(self.config.bev_range_m))
-        return Sample(image_t, projections, targets, index)
+        bev_mask = None
+        aux, vt = self.config.aux, self.config.view_transform
+        if aux.bev_seg_classes:
+            bev_mask = torch.from_numpy(rasterise_elements(
+                frame.ground_truth, aux.bev_seg_classes, vt.bev_x, vt.bev_y,
+                bev_range_of(self.config.bev_range_m)))
+        return Sample(image_t, projections, targets, index, bev_mask)
 
     # -- loading -----------------------------------------------------------------------------
 

@@ -17,6 +17,9 @@ Run folder (``out``)::
     checkpoints/step_XXXXXXX.state.pt      optimizer, step, torch RNG states
     model.safetensors              the final model
 
+Optional MapTRv2 aid: with ``aux.bev_seg_classes`` > 0 in the model config, ``loss_seg``
+(:mod:`insmapper_ros.training.bev_seg`) joins the total.
+
 Deviations from MapTR: single-process GT normalisation per rank (no ``reduce_mean`` of the
 positive count across ranks); the loss check all-reduces one finite flag per step.
 """
@@ -44,6 +47,7 @@ from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.training.augment import grid_mask
+from insmapper_ros.training.bev_seg import bev_seg_loss
 from insmapper_ros.training.config import TrainConfig, save_train_config
 from insmapper_ros.training.dataset import BagDataset, collate
 from insmapper_ros.training.distributed import DistInfo, barrier, unwrap, wrap_model
@@ -225,6 +229,10 @@ class Trainer:
         with context:
             output = self.model(images, projections)
         losses = self.criterion(_float_output(output), targets)
+        if 'bev_seg' in output.extras:
+            masks = torch.stack([s.bev_mask for s in samples])
+            losses['loss_seg'] = bev_seg_loss(output.extras['bev_seg'], masks)
+            losses['loss'] = losses['loss'] + losses['loss_seg']
         total = losses['loss']
         finite = torch.isfinite(total).to(torch.float32).reshape(1)
         if self.info.distributed:

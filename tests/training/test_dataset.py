@@ -152,3 +152,22 @@ def test_make_worlds_is_deterministic(tmp_path, bags):
     b = [f.rgb('cam_front') for f in read_frames(again[0])]
     assert again[0].name == bags[0].name
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_rasterise_elements_draws_lines_in_their_cells():
+    from insmapper_ros.geometry import BevRange
+    from insmapper_ros.map_element import MapElement
+    from insmapper_ros.training.bev_seg import rasterise_elements
+
+    bev_range = BevRange(-30.0, 30.0, -15.0, 15.0)
+    # x from -30 to 30 at y = 1.0 m: cell j = floor((1 + 15) / 3) = 5 of 10 (3 m cells)
+    along_x = MapElement(category=2, points_m=np.array([[-29.9, 1.0], [29.9, 1.0]]))
+    # a short divider near the front left corner: x 24..27, y 10..10
+    corner = MapElement(category=0, points_m=np.array([[24.5, 10.5], [27.5, 10.5]]))
+    mask = rasterise_elements([along_x, corner], 4, 20, 10, bev_range)
+    assert mask.shape == (4, 20, 10)
+    assert mask[2, :, 5].all() and mask[2].sum() == 20
+    assert mask[0].sum() > 0 and mask[0][18, 8] == 1 and mask[0][:16].sum() == 0
+    merged = rasterise_elements([along_x, corner], 1, 20, 10, bev_range)
+    assert merged.shape == (1, 20, 10)
+    assert np.array_equal(merged[0], np.maximum(mask[0], mask[2]))

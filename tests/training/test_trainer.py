@@ -134,3 +134,18 @@ def test_cli_trains_resumes_and_reports_errors(tmp_path, bag, capsys):
     assert train_main(['--config', 'no_such_preset', '--train', str(bag), '--out',
                        str(tmp_path / 'y'), '--no-progress']) == 1
     assert 'no_such_preset' in capsys.readouterr().err
+
+
+def test_aux_bev_segmentation_loss_joins_the_total(tmp_path, bag):
+    from insmapper_ros.model.config import AuxConfig
+
+    config = tiny_model_config().replace(aux=AuxConfig(bev_seg_classes=1))
+    data = BagDataset([bag], config)
+    assert data.sample(0).bev_mask.shape == (1, 12, 6)
+    assert data.sample(0).bev_mask.sum() > 0
+    trainer = Trainer(config, tiny_train_config(max_steps=2), data, tmp_path / 'r',
+                      show_progress=False)
+    result = trainer.train()
+    assert 0 < result.losses['loss_seg'] < result.losses['loss']
+    parts = sum(v for k, v in result.losses.items() if k != 'loss')
+    assert result.losses['loss'] == pytest.approx(parts, rel=1e-5)
