@@ -370,9 +370,13 @@ def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None
                   transform_to_matrix: Any) -> Iterator[BagFrame]:
     """One pass in log order; ground truth and /tf precede the images of their sample."""
     all_topics = [c.topic for c in reader.connections]
-    image_topics = [t for t in all_topics if _is_image_topic(t)]
-    wanted = set(cameras) if cameras is not None else {_camera_of(t) for t in image_topics}
-    image_topics = [t for t in image_topics if _camera_of(t) in wanted]
+    # One image topic per camera: the compressed one when a bag has both transports.
+    by_camera: dict[str, str] = {}
+    for t in sorted(all_topics, key=lambda t: not t.endswith('/compressed')):
+        if _is_image_topic(t):
+            by_camera.setdefault(_camera_of(t), t)
+    wanted = set(cameras) if cameras is not None else set(by_camera)
+    image_topics = [t for c, t in by_camera.items() if c in wanted]
     if not image_topics or {_camera_of(t) for t in image_topics} != wanted:
         raise DataError(f'bag {str(bag)!r} lacks image topics for cameras {sorted(wanted)}; '
                         f'has {image_topics}')

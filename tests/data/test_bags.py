@@ -164,3 +164,29 @@ def test_read_rig_composes_tf_static_and_camera_info(tmp_path):
 def test_stamp_helpers_agree_with_log_time(tmp_path):
     types = rosbags_types()
     assert stamp_to_ns(ns_to_stamp(T0 + 123, types)) == T0 + 123
+
+
+def test_read_frames_takes_one_transport_per_camera(tmp_path):
+    from msg_conversions.image import rgb_to_compressed_msg, rgb_to_image_msg
+
+    types = rosbags_types()
+    rgb = np.full((6, 8, 3), 100, np.uint8)
+    with BagWriter(tmp_path / 'bag') as writer:
+        for topic, msgtype in [('/cameras/a/image_rect', 'sensor_msgs/msg/Image'),
+                               ('/cameras/a/image_rect/compressed',
+                                'sensor_msgs/msg/CompressedImage'),
+                               ('/cameras/b/image_rect', 'sensor_msgs/msg/Image')]:
+            writer.add_topic(topic, msgtype, 'sensor')
+        for k in range(2):
+            t = T0 + k * 100_000_000
+            writer.write('/cameras/a/image_rect', t, rgb_to_image_msg(rgb, types, t, 'a_optical'))
+            writer.write('/cameras/a/image_rect/compressed', t + 1,
+                         rgb_to_compressed_msg(rgb, types, t + 1, 'a_optical'))
+            writer.write('/cameras/b/image_rect', t + 2,
+                         rgb_to_image_msg(rgb, types, t + 2, 'b_optical'))
+    frames = list(read_frames(tmp_path / 'bag'))
+    assert len(frames) == 2
+    assert [f.image_stamps_ns['a'] - f.stamp_ns for f in frames] == [0, 0]
+    assert all(f.image_stamps_ns['a'] % 10 == 1 for f in frames)  # the compressed ones
+    assert all(f.images['b'].encoding == 'rgb8' for f in frames)
+    assert frames[0].rgb('b').shape == (6, 8, 3)
