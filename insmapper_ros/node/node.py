@@ -127,6 +127,21 @@ class InsMapperNode(Node):
         self._outputs = 0
         self._skipped = 0
 
+        self._create_topics(p)
+        self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
+            self._process, on_error=self._on_worker_error)
+        # A replay that starts over moves /clock back: forget the old timeline's sets.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False), post_callback=self._on_time_jump)
+        # Diagnostics run on the steady clock: they must keep reporting when /clock stops.
+        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        log.info(f'waiting for {len(p.cameras)} cameras ({p.image_transport}) on '
+                 f'{p.image_topic(p.cameras[0])} ...; calibration from {p.calibration_source}')
+
+    def _create_topics(self, p: NodeParams) -> None:
+        """Output publishers; image, CameraInfo and (for TF calibration) /tf_static inputs."""
         self._pub_elements = self.create_publisher(
             self._types.msg('insmapper_msgs/msg/MapElementArray'), '~/map_elements', OUTPUT_QOS)
         self._pub_markers = self.create_publisher(
@@ -145,17 +160,6 @@ class InsMapperNode(Node):
         if p.calibration_source == 'tf':
             self.create_subscription(self._types.msg('tf2_msgs/msg/TFMessage'), TF_STATIC_TOPIC,
                                      self._tf_static_cb, TF_STATIC_QOS)
-        self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
-            self._process, on_error=self._on_worker_error)
-        # A replay that starts over moves /clock back: forget the old timeline's sets.
-        self._jump_handle = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
-                          on_clock_change=False), post_callback=self._on_time_jump)
-        # Diagnostics run on the steady clock: they must keep reporting when /clock stops.
-        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
-        log.info(f'waiting for {len(p.cameras)} cameras ({p.image_transport}) on '
-                 f'{p.image_topic(p.cameras[0])} ...; calibration from {p.calibration_source}')
 
     # -- parameters ---------------------------------------------------------------------------
 
