@@ -8,10 +8,13 @@ size, default the real 1600x900; rendering is not timed), then times:
 - ``read_frames`` over the bag (the trainer / evaluator reader, JPEGs not decoded) and decoding
   every image of it with OpenCV, in frames per second.
 
+With ``--av2 LOG_DIR`` it also times ``convert_av2_log --render`` on a real AV2 log without
+images (7 ring cameras at ``--av2-scale``; rendering included, it is the work of that mode).
+
 Usage::
 
     python benchmarks/converter_throughput.py [--samples 10] [--width 1600 --height 900]
-        [--repeats 3] [--sweeps 0]
+        [--repeats 3] [--sweeps 0] [--av2 ../shared/data/av2/7fab2350-... --av2-scale 0.5]
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ def main() -> None:
     parser.add_argument('--sweeps', type=int, default=0, help='camera sweeps per interval')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--av2', type=Path, default=None, help='AV2 log folder (render mode)')
+    parser.add_argument('--av2-scale', type=float, default=0.5)
     args = parser.parse_args()
     cv2.setNumThreads(1)
 
@@ -83,6 +88,14 @@ def main() -> None:
         print(f'read_frames: {len(frames)} frames in {read_s:.2f} s: '
               f'{len(frames) / read_s:.1f} frames/s (JPEGs not decoded)')
         print(f'decode all images: {decode_s:.2f} s: {len(frames) / decode_s:.1f} frames/s')
+        if args.av2 is not None:
+            from insmapper_ros.data.convert_av2 import convert_av2_log
+
+            summary = convert_av2_log(args.av2, root / 'av2', render=True, scale=args.av2_scale,
+                                      max_samples=args.samples)
+            print(f'convert_av2_log --render (scale {args.av2_scale}): {summary.images} images '
+                  f'in {summary.seconds:.2f} s: {summary.images / summary.seconds:.1f} images/s, '
+                  f'{summary.samples / summary.seconds:.2f} seven-camera frames/s')
 
 
 if __name__ == '__main__':
