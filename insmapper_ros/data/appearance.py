@@ -34,6 +34,8 @@ class SceneAppearance:
         asphalt_variation: relative amplitude of world-anchored low-frequency shade noise.
         patch_amount: relative darkening / lightening of repaired-asphalt patches.
         grain: relative amplitude of fine texture grain.
+        tyre_tracks: relative darkening (negative: polishing) of the worn wheel paths along
+            lane centres.
         kerb_rgb: (3,) kerb stone colour.
         kerb_width_m: kerb edge width outside the drivable area, metres.
         sidewalk_rgb: (3,) sidewalk colour.
@@ -58,6 +60,7 @@ class SceneAppearance:
     asphalt_variation: float
     patch_amount: float
     grain: float
+    tyre_tracks: float
     kerb_rgb: np.ndarray
     kerb_width_m: float
     sidewalk_rgb: np.ndarray
@@ -124,6 +127,7 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         asphalt_variation=rng.uniform(0.03, 0.12),
         patch_amount=rng.uniform(0.0, 0.2),
         grain=rng.uniform(0.02, 0.08),
+        tyre_tracks=rng.uniform(-0.04, 0.1),
         kerb_rgb=_jitter(rng, np.full(3, rng.uniform(150.0, 200.0)), 0.05),
         kerb_width_m=rng.uniform(0.15, 0.3),
         sidewalk_rgb=_jitter(rng, np.full(3, sidewalk_grey), 0.05),

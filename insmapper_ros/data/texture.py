@@ -33,6 +33,8 @@ from insmapper_ros.vector_map import VectorMap
 _SHIFT = 3  # cv2 fixed-point bits: sub-pixel accurate drawing (1/8 px)
 _GRAIN_TILE = 256  # side of the repeating fine-grain tile, texture pixels
 _LOW = 4  # downsampling of the smooth shade fields
+_TRACK_OFFSET_M = 0.85  # wheel paths either side of a lane centre (half a car's track width)
+_TRACK_WIDTH_M = 0.6  # width of a worn wheel path
 
 
 @dataclass(frozen=True)
@@ -232,6 +234,24 @@ def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneA
         colour[r0:r1, c0:c1][stripes > 0] = style.white_rgb.astype(np.uint8)
 
 
+def _tyre_tracks(vector_map: VectorMap, origin: np.ndarray, shape: tuple[int, int],
+                 resolution_m: float) -> np.ndarray:
+    """(rows, cols) float32 in [0, 1]: worn wheel paths 0.85 m either side of lane centres."""
+    tracks = np.zeros(shape, dtype=np.float32)
+    thickness = max(1, round(_TRACK_WIDTH_M / resolution_m))
+    for lane in vector_map.lanes:
+        pts = clean_polyline(lane.centerline)
+        if len(pts) < 2:
+            continue
+        px = (pts - origin) / resolution_m
+        if not _in_view(px, shape, thickness):
+            continue
+        for side in (-_TRACK_OFFSET_M, _TRACK_OFFSET_M):
+            path = (offset_polyline(pts, side) - origin) / resolution_m
+            cv2.polylines(tracks, [_fixed(path)], False, 1.0, thickness, cv2.LINE_AA, _SHIFT)
+    return cv2.GaussianBlur(tracks, (0, 0), 1.0)
+
+
 def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
            shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Material zones of the texture.
@@ -347,6 +367,9 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
     road_low = cv2.resize(zone, low_shape[::-1], interpolation=cv2.INTER_NEAREST) == 0
     shade = 1.0 + style.asphalt_variation * (coarse + 0.5 * medium)
     shade += style.patch_amount * np.clip((patches - 0.55) * 5.0, 0.0, 1.0) * road_low
+    if style.tyre_tracks:
+        tracks = _tyre_tracks(vector_map, origin, low_shape, low_res)
+        shade -= style.tyre_tracks * tracks * road_low
     if style.shadow_strength > 0:
         shadow_noise = world_noise(origin, low_shape, low_res, 6.0, scene_seed + 4)
         threshold = 1.0 - 2.0 * style.shadow_coverage

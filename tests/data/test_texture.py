@@ -14,7 +14,7 @@ from insmapper_ros.data.paint import (
     offset_polyline,
 )
 from insmapper_ros.data.texture import rasterise_ground, world_noise
-from insmapper_ros.vector_map import PaintedLine, VectorMap
+from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
 ASPHALT, KERB, SIDEWALK, VERGE = (80.0,) * 3, (190.0,) * 3, (150.0,) * 3, (70.0, 100.0, 50.0)
 WHITE, YELLOW = (240.0,) * 3, (230.0, 180.0, 40.0)
@@ -24,7 +24,7 @@ def plain_style(**changes):
     """A scene appearance without noise, wear or shadows, so colours are known exactly."""
     base = sample_scene_appearance(np.random.default_rng(0))
     fields = dict(asphalt_rgb=np.array(ASPHALT), asphalt_variation=0.0, patch_amount=0.0,
-                  grain=0.0, kerb_rgb=np.array(KERB), kerb_width_m=0.3,
+                  grain=0.0, tyre_tracks=0.0, kerb_rgb=np.array(KERB), kerb_width_m=0.3,
                   sidewalk_rgb=np.array(SIDEWALK), sidewalk_width_m=2.0,
                   verge_rgb=np.array(VERGE), white_rgb=np.array(WHITE),
                   yellow_rgb=np.array(YELLOW), paint_width_m=0.15, paint_wear=0.0,
@@ -177,3 +177,13 @@ def test_textures_around_different_points_agree_where_they_overlap():
     crop_a = a.image[dr + 100:dr + 500, dc + 100:dc + 500].astype(int)
     crop_b = b.image[100:500, 100:500].astype(int)
     assert np.mean(np.abs(crop_a - crop_b) <= 1) > 0.99
+
+
+def test_tyre_tracks_darken_the_wheel_paths_of_lanes():
+    lane = Lane('l0', np.stack([np.linspace(-60.0, 60.0, 25), np.full(25, 2.0)], axis=1))
+    vm = VectorMap('t', drivable_areas=(ROAD,), lanes=(lane,))
+    texture = rasterise_ground(vm, np.array([0.0, 0.0]), 20.0, 0.05,
+                               plain_style(tyre_tracks=0.1), 5)
+    track = texel(texture, 3.0, 2.0 + 0.85).mean()
+    assert track < texel(texture, 3.0, 2.0).mean() - 3  # between the wheels: less worn
+    assert track < texel(texture, 3.0, -3.0).mean() - 5  # away from any lane
