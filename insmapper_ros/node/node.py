@@ -288,8 +288,13 @@ class InsMapperNode(Node):
 
     # -- diagnostics --------------------------------------------------------------------------
 
-    def health(self) -> HealthSnapshot:
-        """A snapshot of the node's statistics (also used by tests)."""
+    def health(self, consume_recent: bool = False) -> HealthSnapshot:
+        """A snapshot of the node's statistics.
+
+        Args:
+            consume_recent: reset the faults-since-last-report counters (the diagnostics timer
+                does; other readers leave them).
+        """
         now = time.monotonic_ns()
         cams = self._params.cameras
         with self._sync_lock:
@@ -301,8 +306,9 @@ class InsMapperNode(Node):
             last = self._input_rates[cam].last_ns()
             ages[cam] = None if last is None else (now - last) / 1e9
         recent = self._recent_faults.snapshot()
-        for key, value in recent.items():
-            self._recent_faults.inc(key, -value)
+        if consume_recent:
+            for key, value in recent.items():
+                self._recent_faults.inc(key, -value)
         return HealthSnapshot(
             cameras=cams,
             input_rate_hz={c: self._input_rates[c].rate_hz(now) for c in cams},
@@ -319,7 +325,7 @@ class InsMapperNode(Node):
         )
 
     def _publish_diagnostics(self) -> None:
-        entries = build_entries(self.health(), NODE_NAME)
+        entries = build_entries(self.health(consume_recent=True), NODE_NAME)
         stamp_ns = self.get_clock().now().nanoseconds
         self._pub_diag.publish(entries_to_msg(entries, self._types, stamp_ns, NODE_NAME))
 

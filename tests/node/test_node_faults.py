@@ -20,6 +20,7 @@ from msg_conversions.transform import (  # noqa: E402
 )
 
 pytestmark = pytest.mark.timeout(120)
+OK, WARN = b'\x00', b'\x01'  # DiagnosticStatus levels as rclpy holds them
 
 
 @pytest.fixture
@@ -72,7 +73,13 @@ def test_corrupt_jpeg_is_counted_and_output_resumes(harness):
     assert h.output_stamps() == []
     h.wait_for(lambda: any(values_of(s).get('fault/decode/cam_back') == '1'
                            for d in h.diagnostics for s in d.status), 'fault in diagnostics')
+    h.wait_for(lambda: any(s.name.endswith('inputs') and s.level == WARN
+                           and 'fault/decode/cam_back' in s.message
+                           for d in h.diagnostics for s in d.status), 'WARN naming the fault')
     assert_resumes(h, 1)
+    seen = len(h.diagnostics)
+    h.wait_for(lambda: any(s.name.endswith('inputs') and s.level == OK
+                           for d in h.diagnostics[seen:] for s in d.status), 'OK again')
 
 
 def test_wrong_encoding_is_counted_and_output_resumes(harness):
