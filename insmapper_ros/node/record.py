@@ -14,7 +14,7 @@ import threading
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -96,17 +96,20 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     rclpy.init(args=['insmapper_record'])
     recorder = None
+    executor = SingleThreadedExecutor()  # shut down explicitly, as in node.main
     try:
         recorder = Recorder(args.out, output_topics(args.node_name), args.overwrite,
                             args.use_sim_time)
         recorder.get_logger().info(f'recording {sorted(recorder.counts)} to {args.out}')
-        rclpy.spin(recorder)
+        executor.add_node(recorder)
+        executor.spin()
     except DataError as err:
         print(f'insmapper record: {err}', file=sys.stderr)
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown(timeout_sec=5.0)
         if recorder is not None:
             recorder.close()
             print(f'recorded {recorder.counts} to {args.out}')

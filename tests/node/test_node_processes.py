@@ -228,3 +228,18 @@ def test_lockstep_moves_on_when_the_node_skips_a_corrupt_set(tmp_path, ros_env):
     assert took_s < 40, 'the skip must be noticed from /diagnostics, not by the timeout'
     assert code == 0
     assert 'cam_back: decode' in node_log
+
+
+def test_record_command_stops_on_sigint_and_leaves_a_bag(tmp_path, ros_env):
+    from insmapper_ros.bags import bag_topics
+    out = tmp_path / 'rec'
+    proc = subprocess.Popen([sys.executable, '-m', 'insmapper_ros.node.record', str(out)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and 'recording' not in proc.stdout.readline():
+        pass
+    code, log = stop(proc, signal.SIGINT)
+    assert code == 0 and 'Traceback' not in log, log
+    assert set(bag_topics(out)) == {'/insmapper_node/map_elements', '/insmapper_node/markers',
+                                    '/diagnostics'}
