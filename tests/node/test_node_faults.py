@@ -152,13 +152,21 @@ def test_nan_calibration_is_counted_and_output_resumes(harness):
     assert_resumes(h, 0)
 
 
-def test_raw_transport_bgr8():
+def test_raw_transport_wrong_encoding_then_bgr8():
     h = Harness(FakeMapper(), params={'image_transport': 'raw'})
     try:
         h.setup_calibration()
-        replace = {c: rgb_to_image_msg(np.zeros((24, 32, 3), np.uint8), h.types, T0,
-                                       f'{c}_optical', 'bgr8') for c in CAMS}
-        stamp = h.publish_frame(0, replace=replace)
+
+        def raw_frame(k, encoding):
+            return {c: rgb_to_image_msg(np.zeros((24, 32, 3), np.uint8), h.types,
+                                        T0 + k * PERIOD_NS, f'{c}_optical', encoding)
+                    for c in CAMS}
+
+        bad = raw_frame(0, 'bgr8')
+        bad['cam_front'].encoding = '16UC1'  # 2 bytes per pixel: neither supported nor sized
+        h.publish_frame(0, replace=bad)
+        h.wait_for(lambda: fault_count(h, 'fault/decode/cam_front') == 1, 'encoding fault')
+        stamp = h.publish_frame(1, replace=raw_frame(1, 'bgr8'))
         h.wait_output(stamp)
     finally:
         h.close()
