@@ -12,8 +12,8 @@ Policy (neither of ``message_filters``' two ApproximateTime algorithms):
   a set leaves as soon as its last image arrives and never waits for a "better" one;
 - after emitting, every queued message at or before the emitted one of its camera is dropped:
   a set is never emitted twice and set stamps strictly increase;
-- a message that arrives at or before its camera's last emitted stamp is *late*: it is dropped
-  and counted for that camera;
+- a message that arrives at or before its camera's last emitted stamp is *late*: it is dropped,
+  counted for that camera and reported as a failure naming it;
 - a reference-camera message that leaves the queue without becoming part of a set is a *failed
   set*; the failure names the cameras that had no message within slop of it.
 
@@ -94,18 +94,27 @@ class SyncedSet:
 
 @dataclass(frozen=True)
 class SyncFailure:
-    """A reference-camera message that never became part of a set.
+    """Why synchronisation lost something: an incomplete set, or a late message.
 
     Attributes:
-        stamp_ns: its stamp in ns.
-        missing: cameras that had no message within slop of it.
+        stamp_ns: the failed set's reference stamp, or the late message's stamp, in ns.
+        missing: for a failed set, the cameras that had no message within slop of it.
+        late: for a late message, its camera (it arrived at or before the stamp of the last
+            set that camera was part of, so it can never be used).
+        last_set_ns: for a late message, that camera's stamp in the last emitted set.
     """
 
     stamp_ns: int
-    missing: tuple[str, ...]
+    missing: tuple[str, ...] = ()
+    late: tuple[str, ...] = ()
+    last_set_ns: int | None = None
 
     def reason(self) -> str:
-        """Human-readable reason, naming the missing cameras."""
+        """Human-readable reason, naming the missing or late camera."""
+        if self.late:
+            behind_ms = ((self.last_set_ns or self.stamp_ns) - self.stamp_ns) / 1e6
+            return (f'{", ".join(self.late)} message at {self.stamp_ns} ns is late: its last set '
+                    f'already used {self.last_set_ns} ns ({behind_ms:.1f} ms newer); dropped')
         if not self.missing:
             return f'set at {self.stamp_ns} ns superseded by a newer set'
         return f'set at {self.stamp_ns} ns incomplete: no message within slop from ' + ', '.join(
@@ -184,6 +193,7 @@ class Synchronizer:
         last = self._last_emitted[camera]
         if last is not None and stamp_ns <= last:
             self.late[camera] += 1
+            self._failures.append(SyncFailure(stamp_ns, late=(camera,), last_set_ns=last))
             return None
         queue = self._queues[camera]
         stamps = [e.stamp_ns for e in queue]

@@ -129,6 +129,9 @@ def test_message_older_than_last_set_is_counted_late_and_dropped():
     assert sync.add(old_cam, old_stamp - 1 * MS, None, 0) is None
     assert sync.late[old_cam] == 1
     assert sum(sync.late.values()) == 1
+    failures = sync.pop_failures()
+    assert [f.late for f in failures] == [(old_cam,)]
+    assert sync.failed_sets == 0  # a late message is not a failed set
 
 
 def test_missing_camera_is_named_in_failures_and_waiting_for():
@@ -191,7 +194,10 @@ def test_newest_complete_set_wins_when_two_complete_at_once():
     assert s is not None and s.messages == ('a1', 'b1')
     assert sync.add('b', T0, 'b0', 3) is None
     assert sync.late['b'] == 1
-    assert [f.stamp_ns for f in sync.pop_failures()] == [T0]
+    failed_set, late = sync.pop_failures()
+    assert failed_set.stamp_ns == T0 and failed_set.missing == ('b',)
+    assert late.late == ('b',) and late.stamp_ns == T0 and late.last_set_ns == T0 + 100 * MS
+    assert 'b message' in late.reason() and 'late' in late.reason()
 
 
 def test_tightest_set_on_equal_reference_stamp():
