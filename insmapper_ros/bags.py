@@ -7,9 +7,10 @@ records the QoS profile its publisher offers, so a player replays ``/tf_static``
 transient local (:data:`QOS_PROFILES`).
 
 Readers: :func:`iter_messages` (deserialised, log-time order), :func:`iter_serialized` (raw CDR,
-for a player), :func:`bag_topics`, :func:`read_ground_truth`, :func:`read_rig` and
-:func:`read_frames`, which groups camera images into one set per sample for training and
-evaluation. A missing or malformed bag raises :class:`DataError` naming the path.
+for a player) and :func:`bag_topics` (from :mod:`insmapper_ros.bag_reader`, re-exported here),
+:func:`read_ground_truth`, :func:`read_rig` and :func:`read_frames`, which groups camera images
+into one set per sample for training and evaluation. A missing or malformed bag raises
+:class:`DataError` naming the path.
 """
 
 from __future__ import annotations
@@ -30,12 +31,26 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from rosbags.rosbag2.errors import ReaderError, WriterError
 
 from insmapper_ros import topics as names
+from insmapper_ros.bag_reader import (
+    BagMessage,
+    TopicInfo,
+    bag_topics,
+    decoded_messages,
+    default_types,
+    iter_messages,
+    iter_serialized,
+    open_reader,
+)
 from insmapper_ros.errors import CalibrationError, ConfigError, DataError
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
+
+__all__ = [
+    'QOS_PROFILES', 'BagFrame', 'BagMessage', 'BagWriter', 'TopicInfo', 'bag_topics',
+    'iter_messages', 'iter_serialized', 'read_frames', 'read_ground_truth', 'read_rig',
+]
 
 _DEFAULT_TIME = QosTime(sec=0, nsec=0)  # 0 = "unspecified": the rmw default (infinite)
 
@@ -56,14 +71,6 @@ QOS_PROFILES: dict[str, Qos] = {
 }
 
 
-def _types(types: Any | None) -> Any:
-    if types is not None:
-        return types
-    from msg_conversions.types import rosbags_types
-
-    return rosbags_types()
-
-
 class BagWriter:
     """Writes one rosbag2 MCAP bag; use as a context manager or call :meth:`close`.
 
@@ -80,7 +87,7 @@ class BagWriter:
     def __init__(self, path: str | Path, types: Any | None = None,
                  overwrite: bool = False) -> None:
         self.path = Path(path)
-        self.types = _types(types)
+        self.types = default_types(types)
         if self.path.exists():
             if not overwrite:
                 raise DataError(f'bag {str(self.path)!r} already exists (pass overwrite)')
@@ -139,95 +146,6 @@ class BagWriter:
         self.close()
 
 
-@dataclass(frozen=True)
-class TopicInfo:
-    """One topic of a bag: type, message count and offered QoS profiles."""
-
-    msgtype: str
-    count: int
-    qos: tuple[Qos, ...]
-
-
-@dataclass(frozen=True)
-class BagMessage:
-    """One deserialised message; ``log_time_ns`` is the bag's log time."""
-
-    topic: str
-    msgtype: str
-    log_time_ns: int
-    msg: Any
-
-
-def _open(bag: str | Path) -> Reader:
-    path = Path(bag)
-    if not path.exists():
-        raise DataError(f'bag {str(path)!r} does not exist')
-    try:
-        reader = Reader(path)
-        reader.open()
-    except (ReaderError, WriterError, OSError, KeyError, ValueError) as err:
-        raise DataError(f'bag {str(path)!r} is not a readable rosbag2 bag: {err}') from err
-    return reader
-
-
-def bag_topics(bag: str | Path) -> dict[str, TopicInfo]:
-    """Topics of a bag with their type, count and offered QoS."""
-    reader = _open(bag)
-    try:
-        return {c.topic: TopicInfo(c.msgtype, c.msgcount,
-                                   tuple(c.ext.offered_qos_profiles)) for c in reader.connections}
-    finally:
-        reader.close()
-
-
-def _raw(reader: Reader, bag: str | Path,
-         topics: Iterable[str] | None) -> Iterator[tuple[str, str, int, bytes]]:
-    wanted = None if topics is None else set(topics)
-    conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-    if not conns:
-        return  # rosbags reads every connection when given none
-    try:
-        for conn, log_time, raw in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
-    except ReaderError as err:
-        raise DataError(f'bag {str(bag)!r} is malformed: {err}') from err
-
-
-def _decoded(reader: Reader, bag: str | Path, topics: Iterable[str] | None,
-             typestore: Any) -> Iterator[BagMessage]:
-    for topic, msgtype, log_time, raw in _raw(reader, bag, topics):
-        try:
-            msg = typestore.deserialize_cdr(raw, msgtype)
-        except Exception as err:  # rosbags raises assorted errors for truncated CDR
-            raise DataError(f'bag {str(bag)!r}: {topic} message at {log_time} does not '
-                            f'deserialise as {msgtype}: {err!r}') from err
-        yield BagMessage(topic, msgtype, log_time, msg)
-
-
-def iter_serialized(bag: str | Path,
-                    topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
-    """(topic, msgtype, log_time_ns, raw CDR bytes) in log-time order, optionally filtered."""
-    reader = _open(bag)
-    try:
-        yield from _raw(reader, bag, topics)
-    finally:
-        reader.close()
-
-
-def iter_messages(bag: str | Path, topics: Iterable[str] | None = None,
-                  types: Any | None = None) -> Iterator[BagMessage]:
-    """Deserialised messages in log-time order, optionally only ``topics``.
-
-    Raises:
-        DataError: when a message does not deserialise as its connection's type.
-    """
-    reader = _open(bag)
-    try:
-        yield from _decoded(reader, bag, topics, _types(types).typestore)
-    finally:
-        reader.close()
-
-
 def _stamp_ns(msg: Any) -> int:
     from msg_conversions.time import stamp_to_ns
 
@@ -275,11 +193,11 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
 
     store = StaticTransformStore()
     infos: dict[str, Any] = {}
-    reader = _open(bag)
+    reader = open_reader(bag)
     try:
         info_topics = [c.topic for c in reader.connections if c.topic.endswith('/camera_info')]
-        for m in _decoded(reader, bag, [names.TF_STATIC_TOPIC, *info_topics],
-                          _types(None).typestore):
+        for m in decoded_messages(reader, bag, [names.TF_STATIC_TOPIC, *info_topics],
+                          default_types().typestore):
             if m.topic == names.TF_STATIC_TOPIC:
                 store.add_tf_message(m.msg)
             elif _camera_of(m.topic) not in infos:
@@ -317,6 +235,8 @@ class BagFrame:
         map_from_base: (4, 4) ``map <- base_link`` from ``/tf`` at ``stamp_ns`` (nearest
             recorded one), or None when the bag has no ``/tf``.
         ground_truth: elements in ``base_link`` for this sample, or None (e.g. a sweep).
+        camera_infos: camera -> the latest ``CameraInfo`` logged at or before its image (the
+            converters write it with the image's stamp); a camera without one is absent.
     """
 
     stamp_ns: int
@@ -324,6 +244,7 @@ class BagFrame:
     image_stamps_ns: dict[str, int]
     map_from_base: np.ndarray | None = None
     ground_truth: list[MapElement] | None = field(default=None)
+    camera_infos: dict[str, Any] = field(default_factory=dict)
 
     def rgb(self, camera: str) -> np.ndarray:
         """Decode one camera's image to (H, W, 3) uint8 RGB."""
@@ -331,10 +252,27 @@ class BagFrame:
 
         return image_msg_to_rgb(self.images[camera])
 
+    def intrinsics(self, camera: str) -> np.ndarray:
+        """(3, 3) float64 K of one camera from its camera_info.
+
+        Raises:
+            CalibrationError: when the frame has no (valid) camera_info for ``camera``.
+        """
+        from msg_conversions.camera_info import camera_info_to_intrinsics
+        from msg_conversions.errors import ConversionError
+
+        if camera not in self.camera_infos:
+            raise CalibrationError(f'no camera_info for camera {camera!r} at or before its '
+                                   f'image; cameras with one: {sorted(self.camera_infos)}')
+        try:
+            return camera_info_to_intrinsics(self.camera_infos[camera]).matrix
+        except ConversionError as err:
+            raise CalibrationError(f'camera {camera!r}: {err}') from err
+
 
 def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: float = 0.06,
                 gt_window_s: float = 0.1) -> Iterator[BagFrame]:
-    """Group a bag's images into one set per sample, in time order.
+    """Group a bag's images (with their camera_info) into one set per sample, in time order.
 
     Images are taken in stamp order, the newest per camera kept; a set is emitted as soon as
     every camera has one and they span at most ``slop_s`` (the node's rule, spec/ROS.md
@@ -357,7 +295,7 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     from msg_conversions.map_elements import msg_to_elements
     from msg_conversions.transform import transform_to_matrix
 
-    reader = _open(bag)
+    reader = open_reader(bag)
     try:
         yield from _group_frames(reader, bag, cameras, slop_s, gt_window_s,
                                  msg_to_elements, transform_to_matrix)
@@ -385,9 +323,14 @@ def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None
     pose_stamps: list[int] = []
     poses: list[np.ndarray] = []
     latest: dict[str, tuple[int, Any]] = {}
+    infos: dict[str, Any] = {}
     claimed: set[int] = set()
-    topics = [*image_topics, names.GT_ELEMENTS_TOPIC, names.TF_TOPIC]
-    for m in _decoded(reader, bag, topics, _types(None).typestore):
+    info_topics = [names.camera_info_topic(c) for c in wanted]
+    topics = [*image_topics, *info_topics, names.GT_ELEMENTS_TOPIC, names.TF_TOPIC]
+    for m in decoded_messages(reader, bag, topics, default_types().typestore):
+        if m.topic in info_topics:
+            infos[_camera_of(m.topic)] = m.msg
+            continue
         if m.topic == names.GT_ELEMENTS_TOPIC:
             gt[_stamp_ns(m.msg)] = msg_to_elements(m.msg)
             continue
@@ -414,5 +357,6 @@ def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None
             pose = poses[int(np.argmin(np.abs(np.asarray(pose_stamps) - stamp)))]
         yield BagFrame(stamp, {c: msg for c, (_, msg) in latest.items()},
                        {c: s for c, (s, _) in latest.items()}, pose,
-                       gt.get(matched) if matched is not None else None)
+                       gt.get(matched) if matched is not None else None,
+                       {c: infos[c] for c in latest if c in infos})
         latest = {}

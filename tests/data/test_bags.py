@@ -140,6 +140,10 @@ def test_read_frames_groups_sets_and_matches_ground_truth(tmp_path):
         assert set(f.images) == set(rig.camera_names)
         assert bytes(f.images['cam_front'].data) == jpeg
         assert f.rgb('cam_back').shape == (18, 32, 3)
+        for cam in rig.cameras:
+            info = f.camera_infos[cam.name]
+            assert stamp_to_ns(info.header.stamp) == f.image_stamps_ns[cam.name]
+            np.testing.assert_allclose(f.intrinsics(cam.name), cam.intrinsics)
     np.testing.assert_allclose(keyed[1].map_from_base[:3, 3], [0.499999998, 0, 0], atol=1e-9)
     gt = read_ground_truth(tmp_path / 'bag')
     assert sorted(gt) == sample_stamps
@@ -190,3 +194,5 @@ def test_read_frames_takes_one_transport_per_camera(tmp_path):
     assert all(f.image_stamps_ns['a'] % 10 == 1 for f in frames)  # the compressed ones
     assert all(f.images['b'].encoding == 'rgb8' for f in frames)
     assert frames[0].rgb('b').shape == (6, 8, 3)
+    with pytest.raises(CalibrationError, match="camera 'a'"):
+        frames[0].intrinsics('a')  # this bag has no camera_info
