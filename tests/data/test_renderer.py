@@ -1,9 +1,13 @@
 """Renderer: painted lines land where the map says, determinism, shapes, sky, odd cameras."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from insmapper_ros.data.av2 import load_av2_log
 from insmapper_ros.data.renderer import Renderer
+from insmapper_ros.data.rigs import av2_ring_rig
 from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.geometry import invert_transform, make_transform, transform_points
@@ -290,3 +294,65 @@ def test_reused_ground_texture_matches_a_fresh_one(road_map):
     for a, b in zip(reused, fresh, strict=True):
         diff = np.abs(a.astype(int) - b.astype(int))
         assert np.mean(diff) < 0.2 and np.mean(diff > 2) < 0.005
+
+
+AV2_LOG = (Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'av2'
+           / '7fab2350-7eaf-3b7e-a39d-6937a4c1bede')
+
+
+def densify(points, step=0.5):
+    """Points every ``step`` metres along a polyline, with unit left normals."""
+    seg = np.diff(points, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    out, normals = [], []
+    for p, d, n in zip(points[:-1], seg, length, strict=True):
+        if n < 1e-6:
+            continue
+        t = np.arange(0.0, n, step)[:, None] / n
+        out.append(p + t * d)
+        normals.append(np.repeat([[-d[1] / n, d[0] / n]], len(t), axis=0))
+    return np.concatenate(out), np.concatenate(normals)
+
+
+@pytest.mark.skipif(not AV2_LOG.is_dir(), reason=f'real AV2 log not present at {AV2_LOG}')
+def test_real_av2_map_solid_paint_registers_with_ground_height():
+    """Real geometry and ground height (AV2 log 7fab2350): solid dividers are painted."""
+    world = load_av2_log(AV2_LOG)
+    front = av2_ring_rig(0.5).camera('ring_front_center')
+    renderer = Renderer(Rig('front', (front,)), obstacles=False)
+    ground = world.ground_height
+    hits, total = 0, 0
+    for index in range(0, len(world.poses), 4):
+        pose = world.poses[index].map_from_base
+        (image,) = renderer.render(world.vector_map, pose, seed=index, ground_height=ground)
+        base_from_map = invert_transform(pose)
+        for line in world.vector_map.dividers:
+            if line.style != 'solid' or line.double:
+                continue
+            pts, normals = densify(line.points)
+            local = transform_points(base_from_map, np.column_stack([pts, ground(pts)]))
+            keep = (local[:, 0] > 6.0) & (local[:, 0] < 20.0) & (np.abs(local[:, 1]) < 8.0)
+            if not keep.any():
+                continue
+            on = np.column_stack([pts[keep], ground(pts[keep])])
+            uv, ok = project(front, pose, on)
+            if not ok.any():
+                continue
+            beside = []
+            for side in (-0.6, 0.6):
+                xy = pts[keep] + side * normals[keep]
+                buv, bok = project(front, pose, np.column_stack([xy, ground(xy)]))
+                ok &= bok
+                beside.append(buv)
+            value = image[uv[ok, 1], uv[ok, 0]].astype(float)
+            refs = [image[b[ok, 1], b[ok, 0]].astype(float) for b in beside]
+            if line.color == 'yellow':  # yellow on light concrete: a colour, not a brightness
+                painted = (value[:, 0] - value[:, 2]
+                           > np.maximum(*[r[:, 0] - r[:, 2] for r in refs]) + 30)
+            else:
+                painted = brighter(value.mean(axis=1),
+                                   np.maximum(*[r.mean(axis=1) for r in refs]))
+            hits += int(np.sum(painted))
+            total += int(ok.sum())
+    assert total > 50, 'the drive should see solid paint ahead'
+    assert hits / total > 0.9, (hits, total)
