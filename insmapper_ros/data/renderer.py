@@ -82,8 +82,16 @@ class _CameraRays:
 
 
 def _camera_rays(camera: CameraModel) -> _CameraRays:
-    """Precompute the ray grid of one camera (pinhole, no skew)."""
+    """Precompute the ray grid of one camera.
+
+    Raises:
+        CalibrationError: for intrinsics with skew or a bottom row other than (0, 0, 1); the
+            separable ray grid assumes neither.
+    """
     k = camera.intrinsics
+    if k[0, 1] != 0 or k[1, 0] != 0 or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
+        raise CalibrationError(f'camera {camera.name!r}: renderer needs a pinhole K without '
+                               f'skew, got {k.tolist()}')
     fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     a = ((np.arange(camera.width) - cx) / fx).astype(np.float32)
     b = ((np.arange(camera.height) - cy) / fy).astype(np.float32)

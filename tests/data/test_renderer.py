@@ -279,6 +279,11 @@ def test_invalid_settings_and_pose_are_rejected(road_map, front_renderer):
         Renderer(ring_rig(1), max_distance_m=-1.0)
     with pytest.raises(ConfigError, match='no cameras'):
         Renderer(Rig('none', ()))
+    skewed = camera('skewed')
+    k = skewed.intrinsics.copy()
+    k[0, 1] = 2.0
+    with pytest.raises(CalibrationError, match='skewed'):
+        Renderer(Rig('skew', (CameraModel('skewed', k, 320, 180, skewed.base_from_optical),)))
     with pytest.raises(InputError, match='map_from_base'):
         front_renderer.render(road_map, np.full((4, 4), np.nan), seed=0)
 
