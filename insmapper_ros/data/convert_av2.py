@@ -211,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('logs', nargs='+', type=Path, help='AV2 log folder(s)')
     parser.add_argument('--out', required=True, type=Path,
                         help='output folder; each log becomes <out>/<log id>/')
+    parser.add_argument('--bag-name', default=None,
+                        help='with a single log: write <out>/<bag name>/ instead')
     parser.add_argument('--render', action='store_true',
                         help='render camera frames from the map (for logs without images)')
     parser.add_argument('--interval', type=float, default=0.5, help='sample spacing, s (0.5)')
@@ -235,14 +237,18 @@ def main(argv: list[str] | None = None) -> int:
     """Run the converter; returns the exit status (0 ok, 1 error)."""
     from tqdm import tqdm
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.bag_name is not None and len(args.logs) != 1:
+        parser.error('--bag-name needs exactly one log')
     summaries = []
     try:
         with tqdm(unit='img', disable=args.quiet, file=sys.stderr) as bar:
             for log in args.logs:
                 bar.set_description(log.name)
                 summaries.append(convert_av2_log(
-                    log, args.out / log.name, render=args.render, interval_s=args.interval,
+                    log, args.out / (args.bag_name or log.name), render=args.render,
+                    interval_s=args.interval,
                     max_offset_s=args.max_offset, all_images=args.all_images,
                     max_samples=args.max_samples, scale=args.scale, quality=args.quality,
                     seed=args.seed, ground_truth=not args.no_ground_truth, strict=args.strict,
