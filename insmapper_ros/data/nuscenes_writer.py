@@ -12,7 +12,8 @@ Layout (nuScenes v1.0, devkit 1.2)::
 
 Timing: one sample per world pose; the sample's time is its LIDAR_TOP keyframe time (the pose's
 ``stamp_ns`` floored to microseconds, nuScenes' unit). The cameras fire after it at the measured
-nuScenes offsets (spec/ROS.md section 3, :data:`CAMERA_OFFSETS_US`). Every camera image is
+nuScenes offsets (spec/ROS.md section 3, :data:`CAMERA_OFFSETS_US`; a camera not in that table
+fires at the sample time). Every camera image is
 rendered at the ego pose of **its own timestamp**, interpolated between the world's keyframe
 poses (translation linear, rotation slerp; extrapolated from the last interval after the last
 pose), and that pose is its ``ego_pose`` record, as in real nuScenes where every sample_data has
