@@ -9,7 +9,7 @@ Method:
     The ground is a plane per camera, so the image -> ground mapping is a homography and the
     texture lookup is one ``cv2.warpPerspective`` per mip level (no per-pixel ray arrays to
     build). A 2x pyramid of the texture is blended per pixel by the ground footprint of the pixel
-    (level of detail weighted towards the across-ray footprint, see ``_ANISOTROPY``), which
+    (level of detail weighted towards the across-ray footprint, see ``ANISOTROPY``), which
     stops far texture from aliasing into sparkle while lane paint stays sharp. Ground beyond
     ``max_distance_m`` fades into the horizon haze.
 
@@ -40,6 +40,8 @@ from insmapper_ros.data.appearance import (
     sample_frame_lighting,
     sample_scene_appearance,
 )
+from insmapper_ros.data.camera_rays import ANISOTROPY, CameraRays, camera_rays
+from insmapper_ros.data.ground_plane import FLAT_GROUND, GroundHeight, fit_ground_plane
 from insmapper_ros.data.obstacles import Box, draw_boxes, place_boxes
 from insmapper_ros.data.sky import Skyline, render_sky, sample_skyline
 from insmapper_ros.data.texture import GroundTexture, rasterise_ground
@@ -48,103 +50,10 @@ from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.rig import CameraModel, Rig
 from insmapper_ros.vector_map import VectorMap
 
-GroundHeight = Callable[[np.ndarray], np.ndarray]
-
 _PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground plane
 _REUSE_MARGIN_M = 4.0  # how far the ego may move before the ground texture is redrawn
-_ANISOTROPY = 0.25  # weight of the along-ray footprint in the level of detail (see _ground)
-_VIGNETTE = 0.25  # brightness lost at the image corners
 _NOISE_SCALE = 32.0  # int8 sensor-noise tile holds N(0, 1) * this
 _NOISE_MARGIN = 64  # extra tile pixels for a random offset per camera and frame
-
-
-@dataclass(frozen=True)
-class _CameraRays:
-    """Per-camera constants, computed once per rig.
-
-    Attributes:
-        camera: the camera.
-        ray_a: (W,) float32 optical ray x / z per pixel column, ``(u - cx) / fx``.
-        ray_b: (H,) float32 optical ray y / z per pixel row, ``(v - cy) / fy``.
-        ray_norm: (H, W) float32 length of the optical ray ``(a, b, 1)``.
-        log_norm: (H, W) float32 ``(1 + _ANISOTROPY) * log2(ray_norm)`` (level-of-detail term).
-        vignette: (H, W, 3) uint8 lens fall-off, 255 at the principal point.
-        focal_px: mean focal length in pixels.
-    """
-
-    camera: CameraModel
-    ray_a: np.ndarray
-    ray_b: np.ndarray
-    ray_norm: np.ndarray
-    log_norm: np.ndarray
-    vignette: np.ndarray
-    focal_px: float
-
-
-def _camera_rays(camera: CameraModel) -> _CameraRays:
-    """Precompute the ray grid of one camera.
-
-    Raises:
-        CalibrationError: for intrinsics with skew or a bottom row other than (0, 0, 1); the
-            separable ray grid assumes neither.
-    """
-    k = camera.intrinsics
-    if k[0, 1] != 0 or k[1, 0] != 0 or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
-        raise CalibrationError(f'camera {camera.name!r}: renderer needs a pinhole K without '
-                               f'skew, got {k.tolist()}')
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-    a = ((np.arange(camera.width) - cx) / fx).astype(np.float32)
-    b = ((np.arange(camera.height) - cy) / fy).astype(np.float32)
-    norm = np.sqrt(a[None, :] ** 2 + b[:, None] ** 2 + 1.0).astype(np.float32)
-    du = (np.arange(camera.width, dtype=np.float32) - cx)[None, :]
-    dv = (np.arange(camera.height, dtype=np.float32) - cy)[:, None]
-    radius2 = (du ** 2 + dv ** 2) / (0.25 * (camera.width ** 2 + camera.height ** 2))
-    fall_off = np.clip(255.0 * (1.0 - _VIGNETTE * radius2), 0, 255).astype(np.uint8)
-    log_norm = ((1.0 + _ANISOTROPY) * np.log2(norm)).astype(np.float32)
-    return _CameraRays(camera, a, b, norm, log_norm,
-                       cv2.cvtColor(fall_off, cv2.COLOR_GRAY2RGB), float(0.5 * (fx + fy)))
-
-
-@dataclass(frozen=True)
-class _Plane:
-    """Ground plane ``normal . p = offset`` in the ``map`` frame, unit normal with z > 0."""
-
-    normal: np.ndarray
-    offset: float
-
-
-def _intersect(origin: np.ndarray, dirs: np.ndarray, plane: _Plane) -> tuple[np.ndarray, ...]:
-    """Ray-plane hits: (N, 3) ``dirs`` from ``origin`` -> (hit points (N, 3), t (N,), ok (N,))."""
-    denom = dirs @ plane.normal
-    num = plane.offset - origin @ plane.normal
-    ok = denom < -1e-6
-    t = np.where(ok, num / np.where(ok, denom, -1.0), 0.0)
-    ok &= t > 0
-    return origin + t[:, None] * dirs, t, ok
-
-
-def _fit_plane(ground_height: GroundHeight, ego_xy: np.ndarray, origin: np.ndarray,
-               dirs: np.ndarray, max_distance_m: float) -> _Plane:
-    """Least-squares ground plane under the rays of one camera (see the module docstring)."""
-    z_ego = float(np.asarray(ground_height(ego_xy[None, :]), dtype=np.float64).reshape(-1)[0])
-    plane = _Plane(np.array([0.0, 0.0, 1.0]), z_ego)
-    for _ in range(2):
-        hits, t, ok = _intersect(origin, dirs, plane)
-        ok &= t * np.linalg.norm(dirs, axis=1) < max_distance_m
-        xy = np.concatenate([ego_xy[None, :], hits[ok, :2]])
-        if len(xy) < 4:
-            break
-        z = np.asarray(ground_height(xy), dtype=np.float64).reshape(-1)
-        # z = c0 + c1 (x - ex) + c2 (y - ey), centred on the ego for conditioning.
-        design = np.column_stack([np.ones(len(xy)), xy - ego_xy])
-        coef = np.linalg.lstsq(design, z, rcond=None)[0]
-        normal = np.array([-coef[1], -coef[2], 1.0])
-        scale = np.linalg.norm(normal)
-        candidate = _Plane(normal / scale, (coef[0] - coef[1:] @ ego_xy) / scale)
-        if candidate.offset - origin @ candidate.normal >= 0:
-            break  # the camera would be under the fitted plane: keep the previous one
-        plane = candidate
-    return plane
 
 
 @dataclass(frozen=True)
@@ -214,7 +123,7 @@ class Renderer:
         self.mip_levels = int(mip_levels)
         self.fade_start = float(fade_start)
         self.obstacles = bool(obstacles)
-        self._rays = tuple(_camera_rays(cam) for cam in rig.cameras)
+        self._rays = tuple(camera_rays(cam) for cam in rig.cameras)
         # One shared sensor-noise tile; each camera reads a random window of it per frame,
         # much cheaper than drawing fresh Gaussian noise for every pixel.
         tile_shape = (max(c.height for c in rig.cameras) + _NOISE_MARGIN,
@@ -353,7 +262,7 @@ class Renderer:
         return self.render(world.vector_map, world.poses[pose_index].map_from_base, frame_seed,
                            world.ground_height, scene_seed=seed)
 
-    def _render_camera(self, rays: _CameraRays, map_from_base: np.ndarray, scene: _Scene,
+    def _render_camera(self, rays: CameraRays, map_from_base: np.ndarray, scene: _Scene,
                        lighting: FrameLighting, rng: np.random.Generator,
                        ground_height: GroundHeight | None) -> np.ndarray:
         """Ground, sky and photometric effects of one camera -> (H, W, 3) uint8 RGB."""
@@ -361,13 +270,13 @@ class Renderer:
         map_from_optical = map_from_base @ cam.base_from_optical
         rot, origin = map_from_optical[:3, :3], map_from_optical[:3, 3]
         if ground_height is None:
-            plane = _Plane(np.array([0.0, 0.0, 1.0]), 0.0)
+            plane = FLAT_GROUND
         else:
             rows = np.linspace(0, cam.height - 1, _PLANE_SAMPLES[0]).astype(int)
             cols = np.linspace(0, cam.width - 1, _PLANE_SAMPLES[1]).astype(int)
             a, b = np.meshgrid(rays.ray_a[cols], rays.ray_b[rows])
             dirs = np.stack([a.ravel(), b.ravel(), np.ones(a.size)], axis=1) @ rot.T
-            plane = _fit_plane(ground_height, map_from_base[:2, 3], origin, dirs,
+            plane = fit_ground_plane(ground_height, map_from_base[:2, 3], origin, dirs,
                                self.max_distance_m)
         height = float(origin @ plane.normal - plane.offset)  # camera above ground, metres
 
@@ -407,7 +316,7 @@ class Renderer:
                        scene.sun_direction)
         return self._photometric(image, rays, lighting, rng)
 
-    def _ground(self, rays: _CameraRays, rot: np.ndarray, origin: np.ndarray,
+    def _ground(self, rays: CameraRays, rot: np.ndarray, origin: np.ndarray,
                 normal: np.ndarray, height: float, down: np.ndarray, row0: int,
                 texture: GroundTexture, pyramid: tuple[np.ndarray, ...]) -> np.ndarray:
         """Texture on the ground plane for image rows ``row0 .. row0 + h``.
@@ -439,11 +348,11 @@ class Renderer:
         # Level of detail: log2 of the pixel footprint over the texel size. The footprint is
         # r / f across the ray and r / (f cos i) along it; isotropic mip levels cannot match
         # both, so use across^(1 - a) * along^a = r / (f cos^a i)
-        # = height |d|^(1 + a) / (f (-n . d)^(1 + a)) with a = _ANISOTROPY: lane paint (thin
+        # = height |d|^(1 + a) / (f (-n . d)^(1 + a)) with a = ANISOTROPY: lane paint (thin
         # across the ray) stays sharp, and stripes across the ray alias only mildly.
         lod = (np.float32(np.log2(height / (rays.focal_px * texture.resolution_m)))
                + rays.log_norm[row0:row0 + rows]
-               - np.float32(1.0 + _ANISOTROPY) * np.log2(down))
+               - np.float32(1.0 + ANISOTROPY) * np.log2(down))
         ground = None
         for level, tex in enumerate(pyramid):
             weight = np.clip(lod - (level - 1), 0.0, 1.0) if level else None
@@ -463,7 +372,7 @@ class Renderer:
                 ground[r0:r1] = cv2.blendLinear(warped, ground[r0:r1], part, 1.0 - part)
         return ground
 
-    def _photometric(self, image: np.ndarray, rays: _CameraRays, lighting: FrameLighting,
+    def _photometric(self, image: np.ndarray, rays: CameraRays, lighting: FrameLighting,
                      rng: np.random.Generator) -> np.ndarray:
         """Exposure, white balance, gamma, vignetting, blur and sensor noise, on uint8 RGB."""
         cam = rays.camera
