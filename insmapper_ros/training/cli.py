@@ -14,6 +14,7 @@ in ``--out`` from its newest training state (or from the state file given).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -38,6 +39,11 @@ def expand_bags(paths: list[Path]) -> list[Path]:
             raise DataError(f'{str(path)!r} is neither a bag (metadata.yaml) nor a folder of bags')
         out.extend(inner)
     return out
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM handler: stop like Ctrl-C, so the trainer saves its state first."""
+    raise KeyboardInterrupt(f'signal {signum}')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,7 +88,11 @@ _OVERRIDES = {'steps': 'max_steps', 'batch_size': 'batch_size', 'lr': 'lr',
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Train; returns 0 on success, 1 on an error (printed), 3 on a non-finite loss."""
+    """Train; returns the exit status.
+
+    0 on success, 1 on an error (printed), 3 on a non-finite loss, 130 when interrupted
+    (SIGINT / SIGTERM; the current state is saved first).
+    """
     args = build_parser().parse_args(argv)
     import torch
     from tqdm import tqdm
@@ -94,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    signal.signal(signal.SIGTERM, _interrupt)
     info = None
     try:
         model_config, train_config = load_train_config(args.config)
@@ -121,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     except NonFiniteLossError as err:
         print(f'error: {err}', file=sys.stderr)
         return 3
+    except KeyboardInterrupt:
+        print(f'interrupted; the state is saved in {args.out / "checkpoints"} (--resume)',
+              file=sys.stderr)
+        return 130
     except InsMapperError as err:
         print(f'error: {err}', file=sys.stderr)
         return 1

@@ -306,6 +306,12 @@ class Trainer:
                 val = self._validate()
             if self.info.is_main and self.step >= self.config.max_steps:
                 save_model(unwrap(self.model), self.out / 'model.safetensors')
+        except KeyboardInterrupt:
+            # Ctrl-C or SIGTERM (the CLI maps it): keep the steps done since the last
+            # checkpoint, then stop.
+            if self.step > 0:
+                self.save()
+            raise
         finally:
             if bar is not None:
                 bar.close()

@@ -149,3 +149,19 @@ def test_aux_bev_segmentation_loss_joins_the_total(tmp_path, bag):
     assert 0 < result.losses['loss_seg'] < result.losses['loss']
     parts = sum(v for k, v in result.losses.items() if k != 'loss')
     assert result.losses['loss'] == pytest.approx(parts, rel=1e-5)
+
+
+def test_interrupt_saves_the_state_first(tmp_path, dataset):
+    trainer = Trainer(tiny_model_config(), tiny_train_config(max_steps=6, checkpoint_every=100),
+                      dataset, tmp_path / 'r', show_progress=False)
+    step = trainer.train_step
+
+    def interrupted():
+        if trainer.step == 2:
+            raise KeyboardInterrupt
+        return step()
+
+    trainer.train_step = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    assert (tmp_path / 'r' / 'checkpoints' / 'step_0000002.state.pt').is_file()
