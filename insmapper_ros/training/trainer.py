@@ -286,7 +286,7 @@ class Trainer:
                     if self.info.is_main:
                         if writer is None:
                             log_file, writer = self._open_csv(last_losses)
-                        writer.writerow([self.step, self.step // self.steps_per_epoch,
+                        writer.writerow([self.step, (self.step - 1) // self.steps_per_epoch,
                                          f'{lr:.6g}', f'{norm:.4g}',
                                          *(f'{last_losses[k]:.5g}' for k in self._csv_keys),
                                          f'{rate:.3f}', f'{now - start:.1f}'])
