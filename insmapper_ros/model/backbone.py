@@ -133,8 +133,14 @@ class ResNet(nn.Module):
         return self
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) normalised images -> (B, C5, H / 32, W / 32) features."""
-        x = self.maxpool(self.relu(self.bn1(self.conv1(images))))
+        """(B, 3, H, W) normalised images -> (B, C5, H / 32, W / 32) features.
+
+        The output is channels-last in memory (same values): the input is converted because the
+        oneDNN CPU convolutions and the max-pool run about 1.4x faster that way (measured with
+        ResNet-18 at 6 x 192x352, one thread: 714 -> 513 ms; see docs/model.md).
+        """
+        x = images.contiguous(memory_format=torch.channels_last)
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
         for i in range(1, 5):
             x = getattr(self, f'layer{i}')(x)
         return x

@@ -76,7 +76,7 @@ class InsMapper(nn.Module):
             raise InputError(f'projections must be {(batch, cams, 4, 4)}, '
                              f'got {tuple(projections.shape)}')
         # (B, N, 3, H, W) -> (B*N, 3, H, W)
-        features = self.neck(self.backbone(images.flatten(0, 1)))
+        features = self.neck(self.backbone(images.flatten(0, 1))).contiguous()
         # (B*N, d, h, w) -> (B, N, d, h, w)
         features = features.view(batch, cams, *features.shape[1:])
         bev = self.view_transform(features, projections, (height, width))  # (B, d, Y, X)
