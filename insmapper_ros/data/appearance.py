@@ -6,7 +6,8 @@ Two levels of randomness, both drawn from a seeded :class:`numpy.random.Generato
   and sidewalk widths, crossing stripe spacing), so consecutive frames of one scene agree the way
   real video does.
 - :class:`FrameLighting` changes every frame (sun gain, colour tint, gamma, blur, sensor noise,
-  per-camera auto-exposure), so a model cannot memorise pixels.
+  per-camera auto-exposure, drifting cloud shadows on the ground), so a model cannot memorise
+  pixels.
 
 Colours are RGB floats in [0, 255]. Ranges are hand-tuned to look like daytime street imagery
 (dark to light grey asphalt, grass or dirt verges, concrete sidewalks, worn white / yellow
@@ -92,6 +93,8 @@ class FrameLighting:
         blur_sigma_px: Gaussian blur sigma in pixels at 1600 px image width (scaled with width).
         noise_sigma: sensor noise standard deviation, in 0-255 levels.
         exposure_jitter: relative spread of per-camera auto-exposure around ``gain``.
+        cloud_shadow: fraction of light blocked under drifting cloud shadows (0: clear sky).
+        cloud_cover: threshold in [-1, 1] of the cloud noise (lower: more of the ground shaded).
     """
 
     gain: float
@@ -100,6 +103,8 @@ class FrameLighting:
     blur_sigma_px: float
     noise_sigma: float
     exposure_jitter: float
+    cloud_shadow: float
+    cloud_cover: float
 
 
 def _jitter(rng: np.random.Generator, rgb: np.ndarray, spread: float) -> np.ndarray:
@@ -165,4 +170,6 @@ def sample_frame_lighting(rng: np.random.Generator) -> FrameLighting:
         blur_sigma_px=rng.uniform(0.0, 2.0),
         noise_sigma=rng.uniform(0.5, 4.0),
         exposure_jitter=rng.uniform(0.0, 0.12),
+        cloud_shadow=rng.uniform(0.1, 0.35) if rng.random() < 0.4 else 0.0,
+        cloud_cover=rng.uniform(-0.3, 0.5),
     )
