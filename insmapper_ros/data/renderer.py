@@ -43,8 +43,8 @@ from insmapper_ros.data.appearance import (
 from insmapper_ros.data.camera_rays import ANISOTROPY, CameraRays, camera_rays
 from insmapper_ros.data.ground_plane import FLAT_GROUND, GroundHeight, fit_ground_plane
 from insmapper_ros.data.obstacles import Box, draw_boxes, place_boxes
-from insmapper_ros.data.sky import Skyline, render_sky, sample_skyline
-from insmapper_ros.data.texture import GroundTexture, rasterise_ground, world_noise
+from insmapper_ros.data.sky import CLOUD_RES_M, Skyline, cloud_shadows, render_sky, sample_skyline
+from insmapper_ros.data.texture import GroundTexture, rasterise_ground
 from insmapper_ros.data.world import World
 from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.rig import CameraModel, Rig
@@ -54,8 +54,6 @@ _PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground 
 _REUSE_MARGIN_M = 4.0  # how far the ego may move before the ground texture is redrawn
 _NOISE_SCALE = 32.0  # int8 sensor-noise tile holds N(0, 1) * this
 _NOISE_MARGIN = 64  # extra tile pixels for a random offset per camera and frame
-_CLOUD_RES_M = 1.0  # grid of the per-frame cloud-shadow map
-_CLOUD_CELL_M = 25.0  # size of cloud shadows
 
 
 @dataclass(frozen=True)
@@ -71,24 +69,6 @@ class _Scene:
     pyramid: tuple[np.ndarray, ...]
     boxes: tuple[Box, ...]
     sun_direction: np.ndarray
-
-
-def _cloud_shadows(texture: GroundTexture, lighting: FrameLighting,
-                   seed: int) -> np.ndarray | None:
-    """Per-frame drifting cloud shadows over the texture area, or None on a clear frame.
-
-    Returns:
-        (rows, cols) uint8 shade factors times 128 on a ``_CLOUD_RES_M`` grid with the
-        texture's origin.
-    """
-    if lighting.cloud_shadow <= 0:
-        return None
-    side_m = texture.image.shape[0] * texture.resolution_m
-    side = int(np.ceil(side_m / _CLOUD_RES_M)) + 1
-    noise = world_noise(texture.origin_xy, (side, side), _CLOUD_RES_M, _CLOUD_CELL_M,
-                        seed % 2 ** 32 + 101)
-    shadow = np.clip((noise - lighting.cloud_cover) * 3.0, 0.0, 1.0)
-    return np.round(128.0 * (1.0 - lighting.cloud_shadow * shadow)).astype(np.uint8)
 
 
 def _check_pose(map_from_base: np.ndarray) -> np.ndarray:
@@ -176,7 +156,7 @@ class Renderer:
         scene = self._scene(vector_map, pose, seed if scene_seed is None else scene_seed)
         frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
         lighting = sample_frame_lighting(frame_rng)
-        clouds = _cloud_shadows(scene.texture, lighting, seed)
+        clouds = cloud_shadows(scene.texture, lighting, seed)
         return [self._render_camera(rays, pose, scene, lighting, clouds, frame_rng,
                                     ground_height) for rays in self._rays]
 
@@ -200,7 +180,7 @@ class Renderer:
         scene = self._scene(vector_map, pose, seed if scene_seed is None else scene_seed)
         frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
         lighting = sample_frame_lighting(frame_rng)
-        clouds = _cloud_shadows(scene.texture, lighting, seed)
+        clouds = cloud_shadows(scene.texture, lighting, seed)
         return self._render_camera(self._rays[index], pose, scene, lighting, clouds, frame_rng,
                                    ground_height)
 
@@ -356,7 +336,7 @@ class Renderer:
             row0: first image row of the block.
             texture: the ground texture (level 0 geometry).
             pyramid: texture levels, each half the size of the previous.
-            clouds: per-frame cloud-shadow factors (see :func:`_cloud_shadows`), or None.
+            clouds: per-frame cloud-shadow factors (see :func:`.sky.cloud_shadows`), or None.
 
         Returns:
             (h, W, 3) uint8 RGB.
@@ -397,7 +377,7 @@ class Renderer:
                 part = weight[r0:r1]
                 ground[r0:r1] = cv2.blendLinear(warped, ground[r0:r1], part, 1.0 - part)
         if clouds is not None:
-            scale = np.diag([texture.resolution_m / _CLOUD_RES_M] * 2 + [1.0])
+            scale = np.diag([texture.resolution_m / CLOUD_RES_M] * 2 + [1.0])
             shade = cv2.warpPerspective(clouds, scale @ tex_from_pixel, (cam.width, rows),
                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_REPLICATE)

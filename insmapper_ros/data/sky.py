@@ -3,7 +3,8 @@
 The sky is a vertical gradient from a hazy horizon to a blue zenith. A skyline of blocks
 (buildings, tree lines) surrounds the scene just beyond the drawn ground; its profile is a
 function of azimuth in the ``map`` frame, drawn once per scene, so it stays put while the ego
-turns.
+turns. Clouds also shade the ground: :func:`cloud_shadows` gives a per-frame shadow map the
+renderer drapes over the ground texture.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from insmapper_ros.data.appearance import SceneAppearance
+from insmapper_ros.data.appearance import FrameLighting, SceneAppearance
+from insmapper_ros.data.texture import GroundTexture, world_noise
 
+CLOUD_RES_M = 1.0  # grid of the per-frame cloud-shadow map, metres
+_CLOUD_CELL_M = 25.0  # size of cloud shadows, metres
 _SKYLINE_BINS = 2048  # azimuth resolution of the skyline profile, from map +x counter-clockwise
 
 
@@ -83,3 +87,21 @@ def render_sky(dir_x: np.ndarray, dir_y: np.ndarray, sine: np.ndarray, style: Sc
     palette[128:128 + len(skyline.shade)] = style.skyline_rgb * skyline.shade[:, None]
     lut = np.clip(np.round(palette), 0, 255).astype(np.uint8)[None]  # (1, 256, 3)
     return cv2.LUT(cv2.cvtColor(index, cv2.COLOR_GRAY2RGB), lut)
+
+
+def cloud_shadows(texture: GroundTexture, lighting: FrameLighting,
+                   seed: int) -> np.ndarray | None:
+    """Per-frame drifting cloud shadows over the texture area, or None on a clear frame.
+
+    Returns:
+        (rows, cols) uint8 shade factors times 128 on a ``CLOUD_RES_M`` grid with the
+        texture's origin.
+    """
+    if lighting.cloud_shadow <= 0:
+        return None
+    side_m = texture.image.shape[0] * texture.resolution_m
+    side = int(np.ceil(side_m / CLOUD_RES_M)) + 1
+    noise = world_noise(texture.origin_xy, (side, side), CLOUD_RES_M, _CLOUD_CELL_M,
+                        seed % 2 ** 32 + 101)
+    shadow = np.clip((noise - lighting.cloud_cover) * 3.0, 0.0, 1.0)
+    return np.round(128.0 * (1.0 - lighting.cloud_shadow * shadow)).astype(np.uint8)
