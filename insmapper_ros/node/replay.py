@@ -43,7 +43,23 @@ from msg_conversions.types import rclpy_types, rosbags_types
 
 @dataclass(frozen=True)
 class ReplayConfig:
-    """Replay settings (the command line's options)."""
+    """Replay settings (the command line's options).
+
+    Attributes:
+        bag: rosbag2 directory.
+        rate: speed factor on log time; 0 or less publishes as fast as possible.
+        lockstep: wait for the node's output (or its reported skip) after each set.
+        record: new bag for the node's outputs, or None.
+        node_name: the mapper node's name (its output topics are ``/<name>/...``).
+        cameras: cameras of a set, reference first; None: the bag's image topics, in the
+            nuScenes model order.
+        slop_s: the synchroniser's slop; use the node's ``sync.slop_s``.
+        output_timeout_s: lockstep: longest wait for one output.
+        discovery_timeout_s: longest wait for subscribers before starting.
+        linger_s: without lockstep, how long to keep listening after the last message.
+        progress: show a progress bar on stderr.
+        max_sets: stop after this many synchronised sets (None: the whole bag).
+    """
 
     bag: Path
     rate: float = 1.0
@@ -61,7 +77,18 @@ class ReplayConfig:
 
 @dataclass
 class ReplaySummary:
-    """What a replay did."""
+    """What a replay did.
+
+    Attributes:
+        messages: messages published (``/clock`` not counted).
+        sets: synchronised sets among them; ``set_stamps_ns`` their stamps.
+        outputs: ``~/map_elements`` messages received; ``processing_ms`` their processing times.
+        missing_outputs: lockstep sets without an output within the timeout.
+        skipped_sets: lockstep sets the node reported skipping (bad input).
+        node_dropped: the node's last reported ``sets_dropped`` ('n/a' if none seen).
+        recorded: messages recorded per topic.
+        wall_s: seconds from the first message to the last.
+    """
 
     messages: int = 0
     sets: int = 0
