@@ -47,6 +47,7 @@ class HealthSnapshot:
         model_time: model ``predict`` time, ms.
         model_device: torch device.
         model_description: checkpoint path or fresh-weights note.
+        recent_faults: fault counters since the last report (non-zero ones only).
     """
 
     cameras: tuple[str, ...]
