@@ -171,3 +171,39 @@ def test_scaled_rig_keeps_field_of_view_and_extrinsics():
         np.testing.assert_allclose(2 * np.arctan(b.width / 2 / b.intrinsics[0, 0]), fov,
                                    rtol=1e-3)
         np.testing.assert_array_equal(a.base_from_optical, b.base_from_optical)
+
+
+SAMPLE_AV2 = Path(__file__).resolve().parents[2] / 'bags' / 'sample_av2'
+SAMPLE_AV2_ARGS = [str(SENSOR_LOG), '--render', '--scale', '0.25', '--quality', '85',
+                   '--bag-name', 'sample_av2', '--quiet']
+
+
+def test_committed_av2_sample_bag_has_the_documented_layout():
+    topics = bag_topics(SAMPLE_AV2)
+    assert sum(p.stat().st_size for p in SAMPLE_AV2.iterdir()) <= 10e6
+    for cam in AV2_RING_CAMERAS:
+        assert topics[f'/cameras/{cam}/image_rect/compressed'].count == 32
+    assert topics['/ground_truth/map_elements'].count == 32
+    rig = read_rig(SAMPLE_AV2)
+    assert rig.camera_names == AV2_RING_CAMERAS
+    assert (rig.camera('ring_front_center').width, rig.camera('ring_front_center').height) == (
+        388, 512)
+
+
+@needs_av2
+def test_av2_render_mode_is_deterministic(tmp_path):
+    args = [str(SENSOR_LOG), '--render', '--scale', '0.05', '--max-samples', '2', '--quiet',
+            '--bag-name', 'bag']
+    assert _run([*args, '--out', str(tmp_path / 'a')])[0] == 0
+    assert _run([*args, '--out', str(tmp_path / 'b')])[0] == 0
+    for name in ('metadata.yaml', 'bag.mcap'):
+        assert (tmp_path / 'a' / 'bag' / name).read_bytes() == (
+            tmp_path / 'b' / 'bag' / name).read_bytes()
+
+
+@pytest.mark.slow
+@needs_av2
+def test_committed_av2_sample_bag_regenerates_bit_for_bit(tmp_path):
+    assert _run([*SAMPLE_AV2_ARGS, '--out', str(tmp_path)])[0] == 0
+    for name in ('metadata.yaml', 'sample_av2.mcap'):
+        assert (tmp_path / 'sample_av2' / name).read_bytes() == (SAMPLE_AV2 / name).read_bytes()
