@@ -19,7 +19,7 @@ from msg_conversions.transform import (  # noqa: E402
     transforms_to_tf_message,
 )
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 OK, WARN = b'\x00', b'\x01'  # DiagnosticStatus levels as rclpy holds them
 
 

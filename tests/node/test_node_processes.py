@@ -24,7 +24,7 @@ from insmapper_ros.bags import iter_messages  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
 from msg_conversions.time import stamp_to_ns  # noqa: E402
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
 TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
 FRAMES = 5

@@ -20,7 +20,7 @@ from insmapper_ros.node.record import Recorder, output_topics  # noqa: E402
 from msg_conversions.map_elements import elements_to_msg, msg_to_elements  # noqa: E402
 from msg_conversions.types import rclpy_types  # noqa: E402
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
 
 def test_recorder_writes_outputs_unchanged(tmp_path):

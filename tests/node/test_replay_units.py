@@ -1,7 +1,10 @@
+import pytest
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from insmapper_ros.bags import QOS_PROFILES
 from insmapper_ros.node.replay import ReplaySummary, image_cameras, qos_from_bag
+
+pytestmark = pytest.mark.ros
 
 
 def test_recorded_qos_is_honoured():
