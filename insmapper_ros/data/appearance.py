@@ -49,6 +49,7 @@ class SceneAppearance:
         double_gap_m: clear gap between the two strokes of a double line, metres.
         zebra_bar_m: crossing stripe width, metres.
         zebra_gap_m: gap between crossing stripes, metres.
+        crossing_lines: share of crossings drawn as two transverse lines instead of a zebra.
         shadow_strength: fraction of light blocked inside shadow patches (0 = no shadows).
         shadow_coverage: rough fraction of the ground in shadow.
         sky_zenith_rgb: (3,) sky colour overhead.
@@ -74,6 +75,7 @@ class SceneAppearance:
     double_gap_m: float
     zebra_bar_m: float
     zebra_gap_m: float
+    crossing_lines: float
     shadow_strength: float
     shadow_coverage: float
     sky_zenith_rgb: np.ndarray
@@ -145,6 +147,7 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         double_gap_m=rng.uniform(0.12, 0.25),
         zebra_bar_m=rng.uniform(0.4, 0.6),
         zebra_gap_m=rng.uniform(0.4, 0.8),
+        crossing_lines=rng.uniform(0.2, 0.6) if rng.random() < 0.4 else 0.0,
         shadow_strength=rng.uniform(0.0, 0.5) if rng.random() < 0.6 else 0.0,
         shadow_coverage=rng.uniform(0.1, 0.4),
         sky_zenith_rgb=_jitter(rng, np.array([95.0, 140.0, 205.0]), 0.15),

@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from insmapper_ros.data.appearance import FrameLighting, SceneAppearance
-from insmapper_ros.data.texture import GroundTexture, world_noise
+from insmapper_ros.data.noise import world_noise
+from insmapper_ros.data.texture import GroundTexture
 
 CLOUD_RES_M = 1.0  # grid of the per-frame cloud-shadow map, metres
 _CLOUD_CELL_M = 25.0  # size of cloud shadows, metres

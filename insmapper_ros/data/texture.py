@@ -21,20 +21,22 @@ import cv2
 import numpy as np
 
 from insmapper_ros.data.appearance import SceneAppearance
+from insmapper_ros.data.noise import grain_tile, world_noise
 from insmapper_ros.data.paint import (
     clean_polyline,
     crossing_axis,
     dash_pattern,
     dash_segments,
+    line_pattern_rng,
     offset_polyline,
 )
 from insmapper_ros.vector_map import VectorMap
 
 _SHIFT = 3  # cv2 fixed-point bits: sub-pixel accurate drawing (1/8 px)
-_GRAIN_TILE = 256  # side of the repeating fine-grain tile, texture pixels
 _LOW = 4  # downsampling of the smooth shade fields
 _TRACK_OFFSET_M = 0.85  # wheel paths either side of a lane centre (half a car's track width)
 _TRACK_WIDTH_M = 0.6  # width of a worn wheel path
+_CROSSING_LINE_M = 0.3  # width of the transverse lines of a line-style crossing
 
 
 @dataclass(frozen=True)
@@ -77,75 +79,6 @@ class GroundTexture:
         """(N, 2) map x, y metres -> (N, 2) float64 texture col, row."""
         points = np.asarray(points_xy, dtype=np.float64)[:, :2]
         return (points - self.origin_xy) / self.resolution_m
-
-
-def _splitmix(values: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser on uint64 arrays: a cheap, well-mixed integer hash."""
-    z = values + np.uint64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-def cell_values(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
-    """Hash integer cell indices (Ny,) x (Nx,) to a (Ny, Nx) float32 grid in [-1, 1]."""
-    with np.errstate(over='ignore'):
-        key = (iy.astype(np.int64).astype(np.uint64)[:, None] * np.uint64(0x100000001B3)
-               ^ ix.astype(np.int64).astype(np.uint64)[None, :]
-               ^ np.uint64(seed % (2 ** 63)) * np.uint64(0x9E3779B97F4A7C15))
-        hashed = _splitmix(key)
-    return ((hashed >> np.uint64(40)).astype(np.float32) / float(1 << 24)) * 2.0 - 1.0
-
-
-def _axis_weights(start_m: float, count: int, resolution_m: float,
-                  cell_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Smooth interpolation weights (count, n_cells) of pixel centres between cell nodes."""
-    u = (start_m + np.arange(count) * resolution_m) / cell_m
-    first = int(np.floor(u[0]))
-    i = np.floor(u).astype(np.int64) - first
-    f = u - np.floor(u)
-    f = f * f * (3.0 - 2.0 * f)  # smoothstep hides the grid of plain bilinear value noise
-    n_cells = int(i[-1]) + 2
-    weights = np.zeros((count, n_cells), dtype=np.float32)
-    rows = np.arange(count)
-    weights[rows, i] = 1.0 - f
-    weights[rows, i + 1] = f
-    return weights, np.arange(first, first + n_cells)
-
-
-def world_noise(origin_xy: np.ndarray, shape: tuple[int, int], resolution_m: float,
-                cell_m: float, seed: int) -> np.ndarray:
-    """World-anchored smooth value noise on a texture grid.
-
-    Node values are hashed from the integer cell index ``floor(map_xy / cell_m)`` and the seed,
-    then interpolated with separable smoothstep weights (two small matrix products), so the value
-    at a map point does not depend on where the texture happens to start.
-
-    Args:
-        origin_xy: (2,) map x, y of the centre of texture pixel (0, 0), metres.
-        shape: (rows, cols) of the texture.
-        resolution_m: metres per texture pixel.
-        cell_m: noise feature size, metres.
-        seed: noise seed.
-
-    Returns:
-        (rows, cols) float32 in [-1, 1].
-    """
-    wx, ix = _axis_weights(float(origin_xy[0]), shape[1], resolution_m, cell_m)
-    wy, iy = _axis_weights(float(origin_xy[1]), shape[0], resolution_m, cell_m)
-    grid = cell_values(ix, iy, seed)
-    # (rows, ny) @ (ny, nx) @ (nx, cols) -> (rows, cols). cv2.gemm rather than numpy's BLAS,
-    # whose thread pool costs more than these small products on a busy machine.
-    return cv2.gemm(cv2.gemm(wy, grid, 1.0, None, 0.0), wx, 1.0, None, 0.0,
-                    flags=cv2.GEMM_2_T)
-
-
-def _grain(origin_px: tuple[int, int], shape: tuple[int, int], seed: int) -> np.ndarray:
-    """Fine grain in [-1, 1]: a repeating tile indexed by absolute texture pixel (anchored)."""
-    tile = np.random.default_rng(seed).uniform(-1.0, 1.0, (_GRAIN_TILE, _GRAIN_TILE))
-    tile = np.roll(tile.astype(np.float32), (-origin_px[1], -origin_px[0]), axis=(0, 1))
-    reps = (shape[0] // _GRAIN_TILE + 1, shape[1] // _GRAIN_TILE + 1)
-    return np.tile(tile, reps)[:shape[0], :shape[1]]
 
 
 def _in_view(points_px: np.ndarray, shape: tuple[int, int], margin: float) -> bool:
@@ -202,8 +135,12 @@ def _draw_dividers(vector_map: VectorMap, texture: GroundTexture, style: SceneAp
 
 
 def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance,
-                    alpha: np.ndarray, colour: np.ndarray) -> None:
-    """Draw zebra stripes clipped to each crossing polygon (in place)."""
+                    scene_seed: int, alpha: np.ndarray, colour: np.ndarray) -> None:
+    """Draw each crossing, clipped to its polygon (in place).
+
+    Most crossings are zebras (bars along the long axis); a scene-dependent share are two
+    transverse lines along the long sides, the other common marking (e.g. in US cities).
+    """
     res = texture.resolution_m
     rows, cols = alpha.shape
     period = style.zebra_bar_m + style.zebra_gap_m
@@ -224,10 +161,17 @@ def _draw_crossings(vector_map: VectorMap, texture: GroundTexture, style: SceneA
         # Position of each ROI pixel centre along the long axis, metres.
         xs = texture.origin_xy[0] + (c0 + np.arange(c1 - c0)) * res
         ys = texture.origin_xy[1] + (r0 + np.arange(r1 - r0)) * res
-        along = ys[:, None] * axis[1] + xs[None, :] * axis[0] - start
-        phase = np.mod(along - 0.5 * style.zebra_gap_m, period)
-        # Anti-aliased bar edges: a one-pixel ramp at both sides of each bar.
-        bar = np.clip(np.minimum(phase, style.zebra_bar_m - phase) / res + 0.5, 0.0, 1.0)
+        if line_pattern_rng(pts, scene_seed).random() < style.crossing_lines:
+            normal = np.array([-axis[1], axis[0]])
+            across = ys[:, None] * normal[1] + xs[None, :] * normal[0]
+            sides = pts @ normal
+            edge = np.minimum(across - sides.min(), sides.max() - across)
+            bar = np.clip((_CROSSING_LINE_M - edge) / res + 0.5, 0.0, 1.0)
+        else:
+            along = ys[:, None] * axis[1] + xs[None, :] * axis[0] - start
+            phase = np.mod(along - 0.5 * style.zebra_gap_m, period)
+            # Anti-aliased bar edges: a one-pixel ramp at both sides of each bar.
+            bar = np.clip(np.minimum(phase, style.zebra_bar_m - phase) / res + 0.5, 0.0, 1.0)
         stripes = (mask.astype(np.float32) * bar).astype(np.uint8)
         roi = alpha[r0:r1, c0:c1]
         np.maximum(roi, stripes, out=roi)
@@ -375,12 +319,12 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
         threshold = 1.0 - 2.0 * style.shadow_coverage
         shade *= 1.0 - style.shadow_strength * np.clip((shadow_noise - threshold) * 6.0, 0, 1)
     medium_full = cv2.resize(medium, (side, side), interpolation=cv2.INTER_LINEAR)
-    grain = _grain(origin_px, shape, scene_seed)
+    grain = grain_tile(origin_px, shape, scene_seed)
 
     alpha = np.zeros(shape, dtype=np.uint8)
     colour = np.zeros(shape + (3,), dtype=np.uint8)
     _draw_dividers(vector_map, texture, style, scene_seed, alpha, colour)
-    _draw_crossings(vector_map, texture, style, alpha, colour)
+    _draw_crossings(vector_map, texture, style, scene_seed, alpha, colour)
     painted = np.flatnonzero(alpha)  # paint covers a few percent of the texture: blend there
     if len(painted):
         # Paint wear: blotchy loss of paint, worse where the medium noise is high.

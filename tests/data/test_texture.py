@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from insmapper_ros.data.appearance import sample_scene_appearance
+from insmapper_ros.data.noise import world_noise
 from insmapper_ros.data.paint import (
     arc_length,
     crossing_axis,
@@ -13,7 +14,7 @@ from insmapper_ros.data.paint import (
     dash_segments,
     offset_polyline,
 )
-from insmapper_ros.data.texture import rasterise_ground, world_noise
+from insmapper_ros.data.texture import rasterise_ground
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
 ASPHALT, KERB, SIDEWALK, VERGE = (80.0,) * 3, (190.0,) * 3, (150.0,) * 3, (70.0, 100.0, 50.0)
@@ -28,7 +29,8 @@ def plain_style(**changes):
                   sidewalk_rgb=np.array(SIDEWALK), sidewalk_width_m=2.0,
                   verge_rgb=np.array(VERGE), white_rgb=np.array(WHITE),
                   yellow_rgb=np.array(YELLOW), paint_width_m=0.15, paint_wear=0.0,
-                  double_gap_m=0.15, zebra_bar_m=0.5, zebra_gap_m=0.7, shadow_strength=0.0)
+                  double_gap_m=0.15, zebra_bar_m=0.5, zebra_gap_m=0.7, crossing_lines=0.0,
+                  shadow_strength=0.0)
     fields.update(changes)
     return dataclasses.replace(base, **fields)
 
@@ -187,3 +189,13 @@ def test_tyre_tracks_darken_the_wheel_paths_of_lanes():
     track = texel(texture, 3.0, 2.0 + 0.85).mean()
     assert track < texel(texture, 3.0, 2.0).mean() - 3  # between the wheels: less worn
     assert track < texel(texture, 3.0, -3.0).mean() - 5  # away from any lane
+
+
+def test_line_style_crossings_paint_the_two_long_sides():
+    crossing = np.array([[10.0, -5.0], [14.0, -5.0], [14.0, 5.0], [10.0, 5.0]])
+    vm = VectorMap('t', crossings=(crossing,), drivable_areas=(ROAD,))
+    texture = rasterise_ground(vm, np.array([0.0, 0.0]), 20.0, 0.05,
+                               plain_style(crossing_lines=1.0), 3)
+    for x in (10.1, 13.9):  # the long sides (x = 10 and x = 14), 0.3 m wide
+        assert all(is_paint(texel(texture, x, y)) for y in (-4.0, 0.0, 4.0))
+    assert not any(is_paint(texel(texture, x, 0.0)) for x in (10.6, 12.0, 13.4))
