@@ -175,8 +175,10 @@ def convert_av2_log(log_dir: str | Path, out_bag: Path, *, render: bool = False,
         rig = scaled_rig(world.rig, scale)
         samples, images = _render_events(world, rig, max_samples, quality, seed)
     else:
-        if not (folder / 'city_SE3_egovehicle.feather').is_file():
-            raise DataError(f'AV2 log {str(folder)!r} has no city_SE3_egovehicle.feather')
+        for part in ('city_SE3_egovehicle.feather', 'calibration'):
+            # The AV2 loader falls back to another log's calibration; real images need their own.
+            if not (folder / part).exists():
+                raise DataError(f'AV2 log {str(folder)!r} has no {part}')
         from insmapper_ros.data.av2 import load_av2_poses
 
         rig = world.rig

@@ -134,6 +134,10 @@ def test_bad_inputs(tmp_path):
     assert code == 1 and 'not found' in err
     code, _, err = _run([str(SENSOR_LOG), '--out', str(tmp_path / 'o')])
     assert code == 1 and 'sensors/cameras' in err and '--render' in err
+    log = make_sensor_log(tmp_path, seconds=0.2)
+    shutil.rmtree(log / 'calibration')
+    code, _, err = _run([str(log), '--out', str(tmp_path / 'o')])
+    assert code == 1 and 'has no calibration' in err
     with pytest.raises(SystemExit) as exc, contextlib.redirect_stdout(io.StringIO()):
         main(['--help'])
     assert exc.value.code == 0
