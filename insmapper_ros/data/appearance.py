@@ -38,7 +38,7 @@ class SceneAppearance:
         tyre_tracks: relative darkening (negative: polishing) of the worn wheel paths along
             lane centres.
         kerb_rgb: (3,) kerb stone colour.
-        kerb_width_m: kerb edge width outside the drivable area, metres.
+        kerb_width_m: kerb edge width outside the drivable area, metres (0 for none).
         sidewalk_rgb: (3,) sidewalk colour.
         sidewalk_width_m: sidewalk width beyond the kerb, metres (0 for none).
         verge_rgb: (3,) colour beyond the sidewalk.
@@ -136,14 +136,14 @@ def sample_scene_appearance(rng: np.random.Generator) -> SceneAppearance:
         grain=rng.uniform(0.02, 0.08),
         tyre_tracks=rng.uniform(-0.04, 0.1),
         kerb_rgb=_jitter(rng, np.full(3, rng.uniform(150.0, 200.0)), 0.05),
-        kerb_width_m=rng.uniform(0.15, 0.3),
+        kerb_width_m=rng.uniform(0.15, 0.3) if rng.random() < 0.8 else 0.0,  # 0: rural edge
         sidewalk_rgb=_jitter(rng, np.full(3, sidewalk_grey), 0.05),
         sidewalk_width_m=rng.uniform(1.5, 4.0) if has_sidewalk else 0.0,
         verge_rgb=_jitter(rng, _VERGE_COLOURS[rng.integers(len(_VERGE_COLOURS))], 0.12),
         white_rgb=_jitter(rng, np.full(3, rng.uniform(205.0, 245.0)), 0.03),
         yellow_rgb=_jitter(rng, np.array([225.0, rng.uniform(160.0, 195.0), 45.0]), 0.06),
         paint_width_m=rng.uniform(0.11, 0.2),
-        paint_wear=rng.uniform(0.0, 0.5),
+        paint_wear=rng.uniform(0.0, 0.4),
         double_gap_m=rng.uniform(0.12, 0.25),
         zebra_bar_m=rng.uniform(0.4, 0.6),
         zebra_gap_m=rng.uniform(0.4, 0.8),

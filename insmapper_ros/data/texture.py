@@ -246,16 +246,19 @@ def _soften_edges(image: np.ndarray, colours: np.ndarray, coverage: np.ndarray,
         resolution_m: metres per texel.
     """
     flat = image.reshape(-1, 3)
-    # Road edge: the anti-aliased coverage mixes asphalt and kerb.
+    # Bands outside the road, skipping those of zero width: (outer distance, colour).
+    bands = [(w, c) for w, c in ((style.kerb_width_m, colours[1]),
+                                 (style.sidewalk_width_m, colours[2])) if w > 0]
+    bands.append((np.inf, colours[3]))
+    # Road edge: the anti-aliased coverage mixes asphalt and the first band outside.
     edge = np.flatnonzero((coverage.ravel() > 0) & (coverage.ravel() < 255))
     frac = (coverage.ravel()[edge].astype(np.float32) / 255.0)[:, None]
-    flat[edge] = np.round(colours[1] + frac * (colours[0] - colours[1])).astype(np.uint8)
-    # Kerb -> sidewalk -> verge: a one-texel ramp of the distance around each threshold.
-    thresholds = (style.kerb_width_m, style.kerb_width_m + style.sidewalk_width_m)
-    for zone, threshold in zip((1, 2), thresholds, strict=True):
-        inner, outer = colours[zone], colours[zone + 1]
-        if style.sidewalk_width_m == 0 and zone == 1:
-            outer = colours[3]
+    first = bands[0][1]
+    flat[edge] = np.round(first + frac * (colours[0] - first)).astype(np.uint8)
+    # Between bands: a one-texel ramp of the distance around each threshold.
+    threshold = 0.0
+    for (width, inner), (_, outer) in zip(bands[:-1], bands[1:], strict=True):
+        threshold += width
         ramp = np.flatnonzero(np.abs(dist.ravel() - threshold) < 0.5 * resolution_m)
         frac = np.clip((dist.ravel()[ramp] - threshold) / resolution_m + 0.5, 0.0, 1.0)
         flat[ramp] = np.round(inner + frac[:, None] * (outer - inner)).astype(np.uint8)
@@ -330,7 +333,7 @@ def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: 
         # Paint wear: blotchy loss of paint, worse where the medium noise is high.
         wear = 1.0 - style.paint_wear * (0.6 + 0.6 * medium_full.ravel()[painted]
                                          + 0.3 * grain.ravel()[painted])
-        a = (alpha.ravel()[painted] * (1.0 / 255.0) * np.clip(wear, 0.25, 1.0))[:, None]
+        a = (alpha.ravel()[painted] * (1.0 / 255.0) * np.clip(wear, 0.35, 1.0))[:, None]
         flat, paint = image.reshape(-1, 3), colour.reshape(-1, 3)
         under = flat[painted].astype(np.float32)
         flat[painted] = np.round(under + a * (paint[painted] - under)).astype(np.uint8)

@@ -91,14 +91,14 @@ def pixel_values(image, cam, pose, points):
 
 
 def road_reference(image, cam, pose, points, ground=None):
-    """Per point: brightness of the road 0.6 m to either side (same lighting, shadow, haze)."""
+    """Per point: brightness of the road 0.4 m to either side (same lighting, shadow, haze)."""
     sides = []
-    for dy in (-0.6, 0.6):
+    for dy in (-0.4, 0.4):
         beside = points + [0.0, dy, 0.0]
         if ground is not None:
             beside[:, 2] = ground(beside[:, :2])
         sides.append(pixel_values(image, cam, pose, beside).mean(axis=1))
-    return np.maximum(*sides)
+    return 0.5 * (sides[0] + sides[1])
 
 
 def brighter(values, reference):

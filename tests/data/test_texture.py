@@ -199,3 +199,12 @@ def test_line_style_crossings_paint_the_two_long_sides():
     for x in (10.1, 13.9):  # the long sides (x = 10 and x = 14), 0.3 m wide
         assert all(is_paint(texel(texture, x, y)) for y in (-4.0, 0.0, 4.0))
     assert not any(is_paint(texel(texture, x, 0.0)) for x in (10.6, 12.0, 13.4))
+
+
+def test_roads_without_kerb_or_sidewalk_go_straight_to_the_verge():
+    style = plain_style(kerb_width_m=0.0, sidewalk_width_m=0.0)
+    vm = VectorMap('t', drivable_areas=(ROAD,))
+    texture = rasterise_ground(vm, np.array([0.0, 0.0]), 20.0, 0.05, style, 1)
+    np.testing.assert_allclose(texel(texture, 2.0, 4.8), ASPHALT, atol=1)
+    for y in (5.1, 5.3, 7.0):
+        np.testing.assert_allclose(texel(texture, 2.0, y), VERGE, atol=1)
