@@ -12,7 +12,7 @@ import sys
 
 # name -> (module with main(argv), one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'demo': ('insmapper_ros.demo', 'the main job: replay the sample bag through the node, report'),
+    'demo': ('insmapper_ros.node.demo', 'the main job: sample bag through the node, report'),
     'node': ('insmapper_ros.node.main', 'run the ROS 2 node (same as insmapper_node)'),
     'replay': ('insmapper_ros.node.replay', 'publish a bag over ROS 2, paced or in lockstep'),
     'record': ('insmapper_ros.node.record', "record the node's outputs to an MCAP bag"),
