@@ -9,7 +9,5 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${INSMAPPER_VENV:-$ROOT/.venv}"
 bash "$ROOT/launch_scripts/setup.sh"
 cd "$ROOT"
-echo "[test] ruff"
-"$VENV/bin/python" -m ruff check --quiet . || { echo "[test] ruff found problems" >&2; exit 1; }
-echo "[test] pytest"
+echo "[test] pytest (tests/test_style.py runs ruff)"
 exec "$VENV/bin/python" -m pytest "$@"
