@@ -13,7 +13,7 @@ no lockstep) measures the player's throughput in sets per second with the node d
 cannot keep up with.
 
     python benchmarks/node_overhead.py [--bag bags/sample_nuscenes] [--preset small]
-        [--device auto] [--sets 20] [--threads 1]
+        [--device auto] [--sets 20] [--threads 1] [--rate 1]
 
 The player shares the process (and the GIL) with the node, so the numbers are pessimistic.
 """
@@ -60,6 +60,9 @@ def main() -> int:
     parser.add_argument('--precision', default='fp32')
     parser.add_argument('--sets', type=int, default=20, help='lockstep sets to time')
     parser.add_argument('--threads', type=int, default=1, help='torch CPU threads')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='lockstep pacing on log time (1: cameras fire at their real '
+                             'offsets, so decoding overlaps arrival; 0: each set in a burst)')
     args = parser.parse_args()
     if not args.bag.exists():
         print(f'bag {args.bag} not found (make it with: insmapper make-sample)', file=sys.stderr)
@@ -103,7 +106,7 @@ def main() -> int:
     spinner.start()
     quiet = lambda line: None  # noqa: E731
     try:
-        lock = run_replay(ReplayConfig(args.bag, rate=0.0, lockstep=True, progress=False,
+        lock = run_replay(ReplayConfig(args.bag, rate=args.rate, lockstep=True, progress=False,
                                        max_sets=args.sets), context=context, log=quiet)
         model_ms = list(timed.times_ms)
         node._worker.wait_idle(60.0)
@@ -123,7 +126,8 @@ def main() -> int:
     mean_model = statistics.fmean(model_ms[:n])
     print(f'bag {args.bag.name}, {len(cameras)} cameras, model {loaded.description} on '
           f'{loaded.device} ({args.precision}, {args.threads} CPU threads)')
-    print(f'lockstep: {lock.sets} sets, {lock.outputs} outputs, missing {lock.missing_outputs}')
+    print(f'lockstep at rate {args.rate:g}: {lock.sets} sets, {lock.outputs} outputs, missing '
+          f'{lock.missing_outputs}')
     print(f'model time (predict) ms: mean {mean_model:.1f}, p50 {pct(model_ms[:n], 50):.1f}, '
           f'p95 {pct(model_ms[:n], 95):.1f}')
     print(f'processing time (last image -> publish) ms: mean '

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,26 +81,46 @@ class FrameInputs:
 class FrameAssembler:
     """Holds the latest CameraInfo per camera and assembles sets into :class:`FrameInputs`.
 
+    Decoding runs on a small thread pool (OpenCV's decoder releases the GIL): the cameras of a
+    set decode in parallel, and :meth:`prefetch` starts an image's decode when it arrives, so
+    only the set's last image is still decoding when the set completes. Pool jobs only decode
+    (they never wait on each other), so the pool cannot deadlock.
+
     Args:
         cameras: camera names in model order.
         extrinsics: lookup of ``base_from_optical`` per camera (TF store or calibration file).
-        decode_threads: threads decoding the cameras of a set in parallel (0 or 1: inline).
+        decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
+        prefetch_limit: decoded-ahead images kept (oldest dropped first).
     """
 
     def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
-                 decode_threads: int = 0) -> None:
+                 decode_threads: int = 0, prefetch_limit: int = 32) -> None:
         self._cameras = cameras
         self._extrinsics = extrinsics
         self._lock = threading.Lock()
         self._intrinsics: dict[str, Intrinsics | str] = {}
-        # OpenCV's decoder releases the GIL, so the cameras decode in parallel.
         self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
                       if decode_threads > 1 else None)
+        # id(msg) -> (msg, future); the message is held so its id stays unique while queued.
+        self._prefetched: dict[int, tuple[object, Future]] = {}
+        self._prefetch_limit = prefetch_limit
 
     def close(self) -> None:
         """Stop the decode threads."""
         if self._pool is not None:
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def prefetch(self, msg: object) -> None:
+        """Start decoding an image that just arrived (no-op without decode threads)."""
+        if self._pool is None:
+            return
+        with self._lock:
+            if id(msg) in self._prefetched:
+                return
+            self._prefetched[id(msg)] = (msg, self._pool.submit(image_msg_to_rgb, msg))
+            while len(self._prefetched) > self._prefetch_limit:
+                oldest = next(iter(self._prefetched))
+                self._prefetched.pop(oldest)[1].cancel()
 
     def set_camera_info(self, camera: str, msg: object) -> str | None:
         """Store a CameraInfo for ``camera``; returns the reason it is invalid, or None.
@@ -126,26 +146,32 @@ class FrameAssembler:
         Raises:
             FrameFaults: listing each camera that is unusable (all are checked).
         """
-        pairs = list(zip(synced.cameras, synced.messages, strict=True))
-        if self._pool is None:
-            results = [self._checked(camera, msg) for camera, msg in pairs]
-        else:
-            results = list(self._pool.map(lambda pair: self._checked(*pair), pairs))
+        decoding = [self._decode_job(msg) for msg in synced.messages]
+        results = [self._checked(camera, job)
+                   for camera, job in zip(synced.cameras, decoding, strict=True)]
         faults = [r for r in results if isinstance(r, CameraFault)]
         if faults:
             raise FrameFaults(faults)
         return FrameInputs(synced.stamp_ns, synced.cameras, [r[0] for r in results],
                            [r[1] for r in results], [r[2] for r in results])
 
+    def _decode_job(self, msg: object) -> Future | object:
+        """The prefetched decode of ``msg``, a new pool job, or ``msg`` itself (inline)."""
+        with self._lock:
+            entry = self._prefetched.pop(id(msg), None)
+        if entry is not None and entry[0] is msg and not entry[1].cancelled():
+            return entry[1]
+        return msg if self._pool is None else self._pool.submit(image_msg_to_rgb, msg)
+
     def _checked(self, camera: str,
-                 msg: object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
+                 job: Future | object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
         try:
-            return self._camera_inputs(camera, msg)
+            return self._camera_inputs(camera, job)
         except _Fault as fault:
             return CameraFault(camera, fault.kind, fault.message)
 
     def _camera_inputs(self, camera: str,
-                       msg: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       job: Future | object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with self._lock:
             info = self._intrinsics.get(camera)
         if info is None:
@@ -157,7 +183,7 @@ class FrameAssembler:
         except (ConversionError, CalibrationError) as err:
             raise _Fault('transform', str(err)) from err
         try:
-            rgb = image_msg_to_rgb(msg)
+            rgb = job.result() if isinstance(job, Future) else image_msg_to_rgb(job)
         except ConversionError as err:
             raise _Fault('decode', str(err)) from err
         height, width = rgb.shape[:2]

@@ -193,6 +193,10 @@ class InsMapperNode(Node):
                     self._sync.reset()
                 synced = self._sync.add(camera, stamp_ns, msg, receipt_ns)
                 failures = self._sync.pop_failures()
+            if synced is None and not self._worker.busy:
+                # Decode ahead while the worker is idle: the set this image belongs to will run
+                # next. When it is busy the set would likely be replaced, so save the CPU.
+                self._assembler.prefetch(msg)
             for failure in failures:
                 self._last_failure = failure.reason()
                 self.get_logger().warning(self._last_failure,

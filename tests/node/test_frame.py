@@ -125,3 +125,48 @@ def test_image_size_disagreeing_with_camera_info(types):
         asm.assemble(synced([image(types, 0)[1], image(types, 1, w=40)[1]]))
     assert kinds(err) == [('cam_back', 'size')]
     assert '40x24' in err.value.faults[0].message
+
+
+def test_prefetched_images_are_decoded_once(types, monkeypatch):
+    import insmapper_ros.node.frame as frame_module
+    calls = []
+    real = frame_module.image_msg_to_rgb
+
+    def counting(msg):
+        calls.append(msg)
+        return real(msg)
+
+    monkeypatch.setattr(frame_module, 'image_msg_to_rgb', counting)
+    asm = assembler(types, decode_threads=2)
+    try:
+        rgb0, m0 = image(types, 0)
+        rgb1, m1 = image(types, 1)
+        asm.prefetch(m0)
+        asm.prefetch(m0)  # a second prefetch of the same message does not decode again
+        frame = asm.assemble(synced([m0, m1]))
+        np.testing.assert_array_equal(frame.images[0], rgb0)
+        np.testing.assert_array_equal(frame.images[1], rgb1)
+        assert len(calls) == 2 and sum(c is m0 for c in calls) == 1
+    finally:
+        asm.close()
+
+
+def test_prefetched_corrupt_image_is_a_decode_fault_and_limit_holds(types):
+    asm = FrameAssembler(CAMS, make_extrinsics(), decode_threads=2, prefetch_limit=3)
+    try:
+        for cam in CAMS:
+            asm.set_camera_info(cam, intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x'))
+        bad = encoded_to_compressed_msg(b'\xff\xd8 not a jpeg', types, 0, 'x')
+        asm.prefetch(bad)
+        with pytest.raises(FrameFaults) as err:
+            asm.assemble(synced([image(types, 0)[1], bad]))
+        assert kinds(err) == [('cam_back', 'decode')]
+        extra = [image(types, 10 + i)[1] for i in range(6)]
+        for msg in extra:
+            asm.prefetch(msg)
+        assert len(asm._prefetched) == 3
+        # An evicted image still decodes when its set comes.
+        frame = asm.assemble(synced([extra[0], extra[-1]]))
+        assert frame.images[0].shape == (H, W, 3)
+    finally:
+        asm.close()
