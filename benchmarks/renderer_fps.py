@@ -40,21 +40,24 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
-def measure(renderer: Renderer, world, frames: int, mode: str, seed: int) -> list[float]:
-    times = []
+def measure(renderer: Renderer, world, frames: int, mode: str,
+            seed: int) -> tuple[list[float], list[float]]:
+    """Wall-clock and process CPU seconds per frame (CPU time is robust to a busy machine)."""
+    times, cpu = [], []
     for i in range(frames + 1):  # the first frame warms caches and is not counted
         index = i % len(world.poses)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         if mode == 'drive':
             images = renderer.render_world_frame(world, index, seed)
         else:
             images = renderer.render(world.vector_map, world.poses[index].map_from_base,
                                      seed=seed + i, scene_seed=seed + i)
-        elapsed = time.perf_counter() - start
+        elapsed, elapsed_cpu = time.perf_counter() - start, time.process_time() - start_cpu
         assert len(images) == len(world.rig.cameras)
         if i:
             times.append(elapsed)
-    return times
+            cpu.append(elapsed_cpu)
+    return times, cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,11 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         world = generate_world(args.seed, rig, num_poses=args.frames + 1, kind=args.kind)
         renderer = Renderer(rig)
         for mode in args.modes:
-            times = np.array(measure(renderer, world, args.frames, mode, args.seed))
-            print(f'{len(rig.cameras)} cameras {width}x{height} {mode:5s}: '
-                  f'median {1e3 * np.median(times):7.1f} ms/frame, '
-                  f'mean {1e3 * times.mean():7.1f} ms, min {1e3 * times.min():7.1f} ms, '
-                  f'{1.0 / np.median(times):5.2f} frames/s ({world.name}, {len(times)} frames)')
+            wall, cpu = (np.array(v) for v in measure(renderer, world, args.frames, mode,
+                                                        args.seed))
+            print(f'{len(rig.cameras)} cameras {width}x{height} {mode:5s}: wall median '
+                  f'{1e3 * np.median(wall):6.1f} ms/frame (min {1e3 * wall.min():6.1f}), '
+                  f'CPU median {1e3 * np.median(cpu):6.1f} ms/frame -> '
+                  f'{1.0 / np.median(cpu):5.2f} frames/s per core '
+                  f'({world.name}, {len(wall)} frames)')
     return 0
 
 
