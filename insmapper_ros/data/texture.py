@@ -205,27 +205,31 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
         3 verge), float32 distance to the road in metres, uint8 anti-aliased road coverage.
     """
     road = np.zeros(shape, dtype=np.uint8)
-    polys = []
+    rows, cols = shape
     for ring in vector_map.drivable_areas:
         pts = clean_polyline(ring)
         if len(pts) < 3:
             continue
         px = texture.map_to_pixel(pts)
-        if _in_view(px, shape, 1.0):
-            polys.append(_fixed(px))
-    if polys:
-        # Each polygon separately: fillPoly of a list uses even-odd filling, which would cut
-        # holes where neighbouring drivable polygons overlap.
-        for poly in polys:
-            cover = np.zeros(shape, dtype=np.uint8)
-            cv2.fillPoly(cover, [poly], 255, cv2.LINE_AA, _SHIFT)
-            np.maximum(road, cover, out=road)
-    # Distance to the road in metres, outside it (0 inside). The kerb is found from the union
-    # of all drivable polygons, so seams between adjacent polygons get no kerb.
-    outside = np.where(road >= 128, 0, 255).astype(np.uint8)
-    dist = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    dist *= texture.resolution_m
-    zone = (dist > 0).astype(np.uint8)
+        if not _in_view(px, shape, 1.0):
+            continue
+        # Each polygon separately, into its bounding box: fillPoly of a list uses even-odd
+        # filling, which would cut holes where neighbouring drivable polygons overlap.
+        c0, r0 = np.maximum(np.floor(px.min(axis=0)).astype(int) - 1, 0)
+        c1, r1 = np.minimum(np.ceil(px.max(axis=0)).astype(int) + 2, [cols, rows])
+        cover = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        cv2.fillPoly(cover, [_fixed(px - [c0, r0])], 255, cv2.LINE_AA, _SHIFT)
+        np.maximum(road[r0:r1, c0:c1], cover, out=road[r0:r1, c0:c1])
+    # Distance to the road in metres outside it, from the union of all drivable polygons (so
+    # seams between adjacent polygons get no kerb). Computed at half resolution and
+    # interpolated: 4x cheaper, and the interpolation smooths the staircase of the iso-lines.
+    half = ((cols + 1) // 2, (rows + 1) // 2)
+    outside = np.where(cv2.resize(road, half, interpolation=cv2.INTER_AREA) >= 128, 0, 255)
+    dist = cv2.distanceTransform(outside.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+    dist = cv2.resize(dist, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    dist *= 2.0 * texture.resolution_m
+    dist[road >= 128] = 0.0
+    zone = (road < 128).astype(np.uint8)
     zone += dist > style.kerb_width_m
     zone += dist > style.kerb_width_m + style.sidewalk_width_m
     return zone, dist, road
@@ -251,17 +255,21 @@ def _soften_edges(image: np.ndarray, colours: np.ndarray, coverage: np.ndarray,
                                  (style.sidewalk_width_m, colours[2])) if w > 0]
     bands.append((np.inf, colours[3]))
     # Road edge: the anti-aliased coverage mixes asphalt and the first band outside.
-    edge = np.flatnonzero((coverage.ravel() > 0) & (coverage.ravel() < 255))
+    edge = np.flatnonzero(cv2.inRange(coverage, 1, 254))
     frac = (coverage.ravel()[edge].astype(np.float32) / 255.0)[:, None]
     first = bands[0][1]
     flat[edge] = np.round(first + frac * (colours[0] - first)).astype(np.uint8)
-    # Between bands: a one-texel ramp of the distance around each threshold.
+    # Between bands: a one-texel ramp of the distance around each threshold (only texels
+    # near the road can be on one; one scan finds them).
+    last = sum(w for w, _ in bands[:-1]) + resolution_m
+    near = np.flatnonzero(cv2.inRange(dist, 1e-6, last))
+    near_dist = dist.ravel()[near]
     threshold = 0.0
     for (width, inner), (_, outer) in zip(bands[:-1], bands[1:], strict=True):
         threshold += width
-        ramp = np.flatnonzero(np.abs(dist.ravel() - threshold) < 0.5 * resolution_m)
-        frac = np.clip((dist.ravel()[ramp] - threshold) / resolution_m + 0.5, 0.0, 1.0)
-        flat[ramp] = np.round(inner + frac[:, None] * (outer - inner)).astype(np.uint8)
+        sel = np.abs(near_dist - threshold) < 0.5 * resolution_m
+        frac = np.clip((near_dist[sel] - threshold) / resolution_m + 0.5, 0.0, 1.0)
+        flat[near[sel]] = np.round(inner + frac[:, None] * (outer - inner)).astype(np.uint8)
 
 
 def rasterise_ground(vector_map: VectorMap, center_xy: np.ndarray, half_size_m: float,
