@@ -101,6 +101,7 @@ class Renderer:
 
     Raises:
         ConfigError: when a setting is out of range or the rig has no cameras.
+        CalibrationError: for a camera with skewed intrinsics.
     """
 
     def __init__(self, rig: Rig, texture_resolution_m: float = 0.05,
@@ -280,7 +281,7 @@ class Renderer:
             a, b = np.meshgrid(rays.ray_a[cols], rays.ray_b[rows])
             dirs = np.stack([a.ravel(), b.ravel(), np.ones(a.size)], axis=1) @ rot.T
             plane = fit_ground_plane(ground_height, map_from_base[:2, 3], origin, dirs,
-                               self.max_distance_m)
+                                     self.max_distance_m)
         height = float(origin @ plane.normal - plane.offset)  # camera above ground, metres
 
         # n . d_map per pixel, separable in the optical ray (a, b, 1): (H, W).
