@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from insmapper_ros.data.av2 import load_av2_log
+from insmapper_ros.data.procedural import generate_world
 from insmapper_ros.data.renderer import Renderer
-from insmapper_ros.data.rigs import av2_ring_rig
+from insmapper_ros.data.rigs import av2_ring_rig, nuscenes_rig
 from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.geometry import invert_transform, make_transform, transform_points
@@ -361,3 +362,13 @@ def test_real_av2_map_solid_paint_registers_with_ground_height():
             total += int(ok.sum())
     assert total > 50, 'the drive should see solid paint ahead'
     assert hits / total > 0.9, (hits, total)
+
+
+@pytest.mark.parametrize('rig', [nuscenes_rig(160, 90), av2_ring_rig(0.08)],
+                         ids=['nuscenes', 'av2_ring'])
+def test_built_in_rigs_render_a_procedural_world(rig):
+    world = generate_world(4, rig, num_poses=2)
+    images = Renderer(rig).render_world_frame(world, 1, seed=4)
+    assert [im.shape for im in images] == [(c.height, c.width, 3) for c in rig.cameras]
+    # Every camera sees something: neither constant nor saturated.
+    assert all(8.0 < im.std() and 10.0 < im.mean() < 245.0 for im in images)
