@@ -264,7 +264,7 @@ PRESETS: dict[str, ModelConfig] = {
         preset='small',
         embed_dims=128,
         ffn_dims=256,
-        input=InputConfig(height=192, width=352),
+        input=InputConfig(height=176, width=320),
         backbone=BackboneConfig(depth=18),
         view_transform=ViewTransformConfig(bev_x=80, bev_y=40, self_attn_heads=4),
         queries=QueryConfig(num_instances=50, num_points=20, fusion_ffn_hidden=256),
