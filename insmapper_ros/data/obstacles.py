@@ -1,11 +1,11 @@
-"""Upright boxes beside the road (poles, trees, buildings) that occlude the ground behind them.
+"""Upright boxes (poles, trees, buildings, parked cars) that occlude the ground behind them.
 
 Placement is world-anchored: the ``map`` plane is cut into square cells, each cell hashes (with
 the scene seed) to one candidate position and kind, and a candidate is kept only where the
 ground texture's road distance allows it (poles and trees on the verge close to the kerb,
-buildings well back from the road). The same scene therefore shows the same objects from every
-frame. Nothing is ever placed on the drivable area, so objects never hide painted lines from a
-camera on the road, only the far ground and sky.
+buildings well back from the road, cars parked along the kerb on the drivable area). The same
+scene therefore shows the same objects from every frame. Only parked cars stand on the road;
+they hide the kerb, edge lines and whatever lies behind them, as parked cars do.
 
 Boxes are drawn with the painter's algorithm (far to near, back faces culled), clipped at the
 camera's near plane and hazed with distance like the ground.
@@ -25,6 +25,10 @@ _CELL_M = 8.0  # one candidate object per cell of this size
 _NEAR_M = 0.1  # near clipping plane, metres in front of the camera
 _SHIFT = 3  # cv2 fixed-point bits
 
+_CAR_COLOURS = np.array([
+    [225.0, 225.0, 225.0], [35.0, 35.0, 38.0], [165.0, 168.0, 172.0], [110.0, 112.0, 115.0],
+    [150.0, 30.0, 30.0], [40.0, 60.0, 130.0],
+])
 _BUILDING_COLOURS = np.array([
     [150.0, 90.0, 70.0], [185.0, 170.0, 145.0], [150.0, 150.0, 150.0], [110.0, 105.0, 100.0],
     [200.0, 195.0, 185.0],
@@ -61,13 +65,27 @@ def _footprint(center: np.ndarray, yaw: float, length: float, width: float) -> n
     return center + half @ np.array([[c, s], [-s, c]])
 
 
-def _candidate(u: np.ndarray, center: np.ndarray, distance: float,
+def _car(center: np.ndarray, yaw: float, u: np.ndarray) -> list[Box]:
+    """A parked car: dark wheel block, body and a narrower cabin."""
+    length, width = 4.2 + 0.6 * u[5], 1.75 + 0.15 * u[6]
+    paint = _CAR_COLOURS[int(u[7] * len(_CAR_COLOURS)) % len(_CAR_COLOURS)] * (0.9 + 0.2 * u[4])
+    return [Box(center, yaw, length - 0.5, width - 0.2, 0.3, 0.0, np.array([30.0, 30.0, 32.0])),
+            Box(center, yaw, length, width, 0.75, 0.3, paint),
+            Box(center, yaw, 0.55 * length, 0.9 * width, 0.5, 1.05,
+                np.array([55.0, 62.0, 70.0]))]  # glass-dark cabin
+
+
+def _candidate(u: np.ndarray, center: np.ndarray, distance: float, edge_yaw: float,
                density: np.ndarray) -> list[Box]:
     """The object(s) one cell's uniforms ``u`` (8,) give at a point this far from the road.
 
-    ``density`` (3,) is the scene's probability of a pole, tree and building per cell.
+    ``distance`` is signed (negative on the road), ``edge_yaw`` the direction of the nearby
+    road edge, and ``density`` (4,) the scene's probability of a pole, tree, building and
+    parked car per cell.
     """
     yaw = float(u[3] * np.pi)
+    if -2.3 <= distance <= -1.0 and u[2] < density[3]:  # car parked along the kerb
+        return _car(center, edge_yaw + (np.pi if u[3] < 0.5 else 0.0), u)
     if 0.6 <= distance <= 2.5 and u[2] < density[0]:  # pole (street light, sign post)
         grey = 80.0 + 70.0 * u[4]
         return [Box(center, yaw, 0.22, 0.22, 4.0 + 4.0 * u[5], 0.0, np.full(3, grey))]
@@ -88,7 +106,7 @@ def _candidate(u: np.ndarray, center: np.ndarray, distance: float,
 
 
 def place_boxes(texture: GroundTexture, scene_seed: int, center_xy: np.ndarray,
-                radius_m: float) -> list[Box]:
+                radius_m: float, parked_cars: bool = True) -> list[Box]:
     """World-anchored roadside objects within ``radius_m`` of a point.
 
     Args:
@@ -97,9 +115,11 @@ def place_boxes(texture: GroundTexture, scene_seed: int, center_xy: np.ndarray,
         scene_seed: scene seed.
         center_xy: (2,) map x, y (the ego), metres.
         radius_m: placement radius, metres.
+        parked_cars: also park cars along the kerbs, on the drivable area.
 
     Returns:
-        Boxes whose footprints stay off the drivable area.
+        Boxes; poles, trees and buildings stay off the drivable area, parked cars stay within
+        2.3 m of its edge.
     """
     if texture.road_distance_m is None:
         return []
@@ -113,14 +133,26 @@ def place_boxes(texture: GroundTexture, scene_seed: int, center_xy: np.ndarray,
     points = np.stack([(gx + u[0]) * _CELL_M, (gy + u[1]) * _CELL_M], axis=-1).reshape(-1, 2)
     u = u.reshape(8, -1)
     distance = texture.road_distance_at(points)
+    # Road edge direction: perpendicular to the gradient of the distance.
+    step = np.array([[0.5, 0.0], [0.0, 0.5]])
+    with np.errstate(invalid='ignore'):  # inf - inf off the texture: NaN, skipped below
+        grad = np.stack([texture.road_distance_at(points + d)
+                         - texture.road_distance_at(points - d) for d in step], axis=1)
+    edge_yaw = np.arctan2(grad[:, 0], -grad[:, 1])
     # Per scene: rural (few objects) to dense urban.
-    density = 0.5 * (cell_values(np.arange(3), np.zeros(1), scene_seed * 16 + 7)[0] + 1.0)
-    density *= np.array([0.35, 0.45, 0.5])
+    density = 0.5 * (cell_values(np.arange(4), np.zeros(1), scene_seed * 16 + 7)[0] + 1.0)
+    density *= np.array([0.35, 0.45, 0.5, 0.6 if parked_cars else 0.0])
     boxes = []
-    for i in np.flatnonzero(np.isfinite(distance)):
-        for box in _candidate(u[:, i], points[i], float(distance[i]), density):
-            corners = _footprint(box.center_xy, box.yaw, box.length_m, box.width_m)
-            if np.all(texture.road_distance_at(corners) > 0.3):
+    for i in np.flatnonzero(np.isfinite(distance) & np.all(np.isfinite(grad), axis=1)):
+        for box in _candidate(u[:, i], points[i], float(distance[i]), float(edge_yaw[i]),
+                              density):
+            corners = texture.road_distance_at(
+                _footprint(box.center_xy, box.yaw, box.length_m, box.width_m))
+            if distance[i] < 0:
+                ok = np.all((corners > -4.0) & (corners < 0.5))
+            else:
+                ok = np.all(corners > 0.3)
+            if ok:
                 boxes.append(box)
     return boxes
 

@@ -19,8 +19,9 @@ Approximations (documented deviations from a full ray caster):
       rays hit within ``max_distance_m`` (two fixed-point rounds starting from the height under
       the ego), i.e. slopes are kept, curvature within one camera's view is not.
     - Paint, kerbs and crossings are flat texture; the kerb is not raised.
-    - Occluders are upright boxes off the road (poles, trees, buildings), flat-shaded; there
-      are no vehicles or pedestrians, and objects cast no shadows (shadow patches are texture).
+    - Occluders are flat-shaded upright boxes: poles, trees and buildings off the road, cars
+      parked along the kerbs; no moving traffic or pedestrians, and objects cast no shadows
+      (shadow patches are texture).
 
 Frames: ``map`` is the global frame of the vector map, ``base_link`` the vehicle, camera optical
 frames are z forward, x right, y down; a pixel is ``K @ (R p + t)`` in optical coordinates.
@@ -98,6 +99,8 @@ class Renderer:
         fade_start: fraction of ``max_distance_m`` where the haze starts.
         obstacles: draw roadside poles, trees and buildings (:mod:`.obstacles`) that occlude
             the ground and sky behind them.
+        parked_cars: with ``obstacles``, also park cars along the kerbs (on the drivable area,
+            so they may hide the boundary and edge lines, as in real streets).
 
     Raises:
         ConfigError: when a setting is out of range or the rig has no cameras.
@@ -106,7 +109,8 @@ class Renderer:
 
     def __init__(self, rig: Rig, texture_resolution_m: float = 0.05,
                  max_distance_m: float = 45.0, mip_levels: int = 4,
-                 fade_start: float = 0.6, obstacles: bool = True) -> None:
+                 fade_start: float = 0.6, obstacles: bool = True,
+                 parked_cars: bool = True) -> None:
         if not rig.cameras:
             raise ConfigError(f'rig {rig.name!r} has no cameras')
         if not 0.005 <= texture_resolution_m <= 1.0:
@@ -124,6 +128,7 @@ class Renderer:
         self.mip_levels = int(mip_levels)
         self.fade_start = float(fade_start)
         self.obstacles = bool(obstacles)
+        self.parked_cars = bool(parked_cars)
         self._rays = tuple(camera_rays(cam) for cam in rig.cameras)
         # One shared sensor-noise tile; each camera reads a random window of it per frame,
         # much cheaper than drawing fresh Gaussian noise for every pixel.
@@ -231,8 +236,8 @@ class Renderer:
         azimuth, elevation = scene_rng.uniform(-np.pi, np.pi), scene_rng.uniform(0.3, 1.2)
         sun = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
                         np.sin(elevation)])
-        boxes = (place_boxes(texture, scene_seed, ego_xy, self.max_distance_m + _REUSE_MARGIN_M)
-                 if self.obstacles else [])
+        boxes = (place_boxes(texture, scene_seed, ego_xy, self.max_distance_m + _REUSE_MARGIN_M,
+                             self.parked_cars) if self.obstacles else [])
         self._cache = _Scene(vector_map, scene_seed, ego_xy.copy(), style, skyline, texture,
                              tuple(pyramid), tuple(boxes), sun)
         return self._cache

@@ -47,8 +47,8 @@ class GroundTexture:
         image: (Ht, Wt, 3) uint8 RGB.
         origin_xy: (2,) float64 map x, y (metres) of the centre of pixel (row 0, col 0).
         resolution_m: metres per pixel along both axes.
-        road_distance_m: (Ht, Wt) float32 distance to the drivable area in metres (0 on it),
-            or None; used to place roadside objects.
+        road_distance_m: (Ht, Wt) float32 signed distance to the edge of the drivable area in
+            metres (positive outside, negative on it), or None; used to place objects.
     """
 
     image: np.ndarray
@@ -57,7 +57,7 @@ class GroundTexture:
     road_distance_m: np.ndarray | None = None
 
     def road_distance_at(self, points_xy: np.ndarray) -> np.ndarray:
-        """(N,) distance to the road at (N, 2) map points; inf outside the texture or unknown."""
+        """(N,) signed road distance at (N, 2) map points; inf outside the texture or unknown."""
         out = np.full(len(points_xy), np.inf, dtype=np.float32)
         if self.road_distance_m is None or len(points_xy) == 0:
             return out
@@ -202,7 +202,8 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
 
     Returns:
         ``(zone, distance, coverage)``: (rows, cols) uint8 zone (0 road, 1 kerb, 2 sidewalk,
-        3 verge), float32 distance to the road in metres, uint8 anti-aliased road coverage.
+        3 verge), float32 signed distance to the road edge in metres (negative on the road),
+        uint8 anti-aliased road coverage.
     """
     road = np.zeros(shape, dtype=np.uint8)
     rows, cols = shape
@@ -225,10 +226,14 @@ def _zones(vector_map: VectorMap, texture: GroundTexture, style: SceneAppearance
     # interpolated: 4x cheaper, and the interpolation smooths the staircase of the iso-lines.
     half = ((cols + 1) // 2, (rows + 1) // 2)
     outside = np.where(cv2.resize(road, half, interpolation=cv2.INTER_AREA) >= 128, 0, 255)
-    dist = cv2.distanceTransform(outside.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+    outside = outside.astype(np.uint8)
+    # Signed: positive outside the road, negative inside (distance to the road's edge).
+    dist = (cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_5)
+            - cv2.distanceTransform(255 - outside, cv2.DIST_L2, cv2.DIST_MASK_5))
     dist = cv2.resize(dist, (cols, rows), interpolation=cv2.INTER_LINEAR)
     dist *= 2.0 * texture.resolution_m
-    dist[road >= 128] = 0.0
+    on_road = road >= 128
+    dist[on_road] = np.minimum(dist[on_road], 0.0)
     zone = (road < 128).astype(np.uint8)
     zone += dist > style.kerb_width_m
     zone += dist > style.kerb_width_m + style.sidewalk_width_m
@@ -245,7 +250,7 @@ def _soften_edges(image: np.ndarray, colours: np.ndarray, coverage: np.ndarray,
         image: (rows, cols, 3) uint8 zone colours.
         colours: (4, 3) float zone colours (road, kerb, sidewalk, verge).
         coverage: (rows, cols) uint8 anti-aliased road coverage.
-        dist: (rows, cols) float32 road distance, metres.
+        dist: (rows, cols) float32 signed road distance, metres.
         style: scene materials (band widths).
         resolution_m: metres per texel.
     """

@@ -2,6 +2,7 @@
 
 import numpy as np
 import shapely
+import shapely.ops
 
 from insmapper_ros.data.appearance import sample_scene_appearance
 from insmapper_ros.data.obstacles import Box, _footprint, draw_boxes, place_boxes
@@ -33,17 +34,28 @@ def texture_at(center, seed):
     return rasterise_ground(vm, np.asarray(center, float), 45.0, 0.05, style, seed)
 
 
-def test_boxes_stay_off_the_drivable_area():
+def test_boxes_stay_off_the_road_and_parked_cars_along_its_edge():
     road = shapely.union(shapely.Polygon(ROAD), shapely.Polygon(SIDE))
-    total = 0
-    for seed in range(12):
+    edge = road.boundary
+    total, cars = 0, 0
+    for seed in range(8):
         boxes = place_boxes(texture_at([0.0, 0.0], seed), seed, np.zeros(2), 40.0)
         total += len(boxes)
         for box in boxes:
             foot = shapely.Polygon(_footprint(box.center_xy, box.yaw, box.length_m,
                                               box.width_m))
-            assert not foot.intersects(road), (seed, box)
-    assert total > 20  # the scenes do get objects
+            if road.contains(shapely.Point(box.center_xy)):  # a parked car (or its parts)
+                cars += 1
+                assert edge.distance(shapely.Point(box.center_xy)) < 2.4, (seed, box)
+                assert road.buffer(0.6).contains(foot), (seed, box)
+                # Parked along the edge: the long side parallel to the nearest edge.
+                p0, _ = shapely.ops.nearest_points(edge, shapely.Point(box.center_xy))
+                normal = np.array(box.center_xy) - np.array(p0.coords[0])
+                heading = np.array([np.cos(box.yaw), np.sin(box.yaw)])
+                assert abs(heading @ normal) / np.linalg.norm(normal) < 0.3, (seed, box)
+            else:
+                assert not foot.intersects(road), (seed, box)
+    assert total > 20 and cars > 0  # the scenes do get objects, some of them parked cars
 
 
 def test_boxes_are_anchored_to_the_world():
@@ -84,7 +96,7 @@ def test_draw_boxes_paints_a_box_in_front_and_ignores_one_behind():
 def test_renderer_draws_roadside_objects_over_the_sky():
     cam = camera('cam_left', yaw_deg=90.0, width=160, height=90)
     vm = VectorMap('t', drivable_areas=(ROAD,))
-    with_objects = Renderer(Rig('r', (cam,)), max_distance_m=40.0)
+    with_objects = Renderer(Rig('r', (cam,)), max_distance_m=40.0, parked_cars=False)
     without = Renderer(Rig('r', (cam,)), max_distance_m=40.0, obstacles=False)
     changed = 0
     for seed in range(6):

@@ -66,8 +66,9 @@ def road_map():
 @pytest.fixture(scope='module')
 def front_renderer():
     # 640 px wide: 0.11-0.2 m paint is 3-5 px wide at 10 m, 2-3 px at 17 m.
+    # No occluders: parked cars may stand on the edge lines this module checks.
     return Renderer(Rig('front', (camera('cam_front', width=640, height=360),)),
-                    max_distance_m=30.0)
+                    max_distance_m=30.0, obstacles=False)
 
 
 def project(cam, map_from_base, points_map):
@@ -143,7 +144,7 @@ def test_sloped_ground_height_keeps_paint_registered(road_map):
         return 2.0 + slope * xy[:, 0]
 
     renderer = Renderer(Rig('front', (camera('cam_front', width=640, height=360),)),
-                        max_distance_m=30.0)
+                        max_distance_m=30.0, obstacles=False)
     cam = renderer.rig.cameras[0]
     pose = make_transform(np.eye(3), [0.0, 0.0, 2.0])  # base_link on the ground at x = 0
     (image,) = renderer.render(road_map, pose, seed=5, ground_height=ground)
