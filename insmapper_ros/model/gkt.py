@@ -12,9 +12,10 @@ along base_link x, so that a normalised point (x_norm, y_norm) is directly a ``g
 location. Cell centres are at ``(i + 0.5) / size``.
 
 Choices where MapTR / the paper leave room **[our choice]**:
-- the projected feature cell is ``floor(u_norm * w)`` (the cell whose centre is nearest with the
-  ``align_corners=False`` convention); kernel positions outside the feature map are clamped to
-  its border (as MapTR clamps);
+- the projected feature cell is ``floor(u / stride), floor(v / stride)`` with the backbone
+  stride 32 (the cell that contains the pixel; equal to MapTR's ``u_norm * w`` when the input
+  size is a multiple of 32, and still exact when it is not, e.g. 176 rows -> 6 cells); kernel
+  positions outside the feature map are clamped to its border (as MapTR clamps);
 - a head (pillar height) whose point is behind the camera (depth <= 0.1 m) or outside the padded
   input image contributes zero for that camera; a camera "sees" a cell when any head is valid.
 """
@@ -101,14 +102,15 @@ class GeometryKernelAttention(nn.Module):
         nn.init.zeros_(self.output_proj.bias)
 
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, features: torch.Tensor,
-                uv_norm: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+                uv_cells: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Gather image features for every BEV query.
 
         Args:
             query: (B, L, d) BEV content (the residual).
             query_pos: (B, L, d) BEV positional encoding.
             features: (B, N, d, h, w) camera features (camera embeddings already added).
-            uv_norm: (B, N, L, M, 2) projected pillar points, normalised (u / W, v / H).
+            uv_cells: (B, N, L, M, 2) projected pillar points in feature-map cells
+                (u / stride, v / stride).
             valid: (B, N, L, M) bool.
 
         Returns:
@@ -122,8 +124,7 @@ class GeometryKernelAttention(nn.Module):
         # (B, N, d, h, w) -> (B, N, h*w, M, D)
         value = self.value_proj(features.flatten(3).transpose(2, 3))
         value = value.view(batch, cams, h * w, heads, dims // heads)
-        size = torch.tensor([w, h], dtype=uv_norm.dtype, device=uv_norm.device)
-        cell = torch.floor(uv_norm * size).long()  # (B, N, L, M, 2) (col, row)
+        cell = torch.floor(uv_cells).long()  # (B, N, L, M, 2) (col, row)
         out = query.new_zeros(batch, queries, heads, dims // heads)
         hits = query.new_zeros(batch, queries)
         for b in range(batch):
@@ -163,11 +164,11 @@ class GKTEncoderLayer(nn.Module):
         self.norm3 = nn.LayerNorm(embed_dims)
 
     def forward(self, bev: torch.Tensor, bev_pos: torch.Tensor, bev_shape: tuple[int, int],
-                bev_ref: torch.Tensor, features: torch.Tensor, uv_norm: torch.Tensor,
+                bev_ref: torch.Tensor, features: torch.Tensor, uv_cells: torch.Tensor,
                 valid: torch.Tensor) -> torch.Tensor:
         """(B, Y*X, d) BEV queries -> (B, Y*X, d); see :class:`GeometryKernelAttention`."""
         bev = self.norm1(self.self_attn(bev, bev_pos, bev, bev_shape, bev_ref))
-        bev = self.norm2(self.cross_attn(bev, bev_pos, features, uv_norm, valid))
+        bev = self.norm2(self.cross_attn(bev, bev_pos, features, uv_cells, valid))
         return self.norm3(bev + self.ffn(bev))
 
 
@@ -187,15 +188,17 @@ class GKTViewTransformer(nn.Module):
         self_attn_heads: heads of the BEV self-attention.
         self_attn_points: points per head of the BEV self-attention.
         dropout: dropout.
+        feature_stride: input pixels per feature-map cell (32 for ResNet C5).
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,
                  bev_range_m: tuple[float, float, float, float],
                  pillar_heights_m: tuple[float, ...], kernel_size: tuple[int, int],
                  num_layers: int, num_cameras: int, self_attn_heads: int,
-                 self_attn_points: int, dropout: float) -> None:
+                 self_attn_points: int, dropout: float, feature_stride: int = 32) -> None:
         super().__init__()
         self.bev_shape = (bev_y, bev_x)
+        self.feature_stride = feature_stride
         self.bev_queries = nn.Embedding(bev_y * bev_x, embed_dims)
         # MapTR's LearnedPositionalEncoding: half the channels from x, half from y
         self.pos_x = nn.Embedding(bev_x, embed_dims // 2)
@@ -242,10 +245,14 @@ class GKTViewTransformer(nn.Module):
         features = features + self.cams_embeds.to(features.dtype)[None, :, :, None, None]
         uv_norm, valid = project_points(self.pillar_points_m.to(features.dtype), projections,
                                         image_size)
+        height, width = image_size
+        cells_per_norm = torch.tensor([width / self.feature_stride, height / self.feature_stride],
+                                      dtype=uv_norm.dtype, device=uv_norm.device)
+        uv_cells = uv_norm * cells_per_norm  # (B, N, L, M, 2) in feature-map cells
         bev = self.bev_queries.weight.to(features.dtype)[None].expand(batch, -1, -1)
         pos = self.positional_encoding().to(features.dtype)[None].expand(batch, -1, -1)
         ref = self.bev_ref.to(features.dtype)[None].expand(batch, -1, -1)
         for layer in self.layers:
-            bev = layer(bev, pos, self.bev_shape, ref, features, uv_norm, valid)
+            bev = layer(bev, pos, self.bev_shape, ref, features, uv_cells, valid)
         # (B, Y*X, d) -> (B, d, Y, X)
         return bev.transpose(1, 2).reshape(batch, -1, *self.bev_shape)

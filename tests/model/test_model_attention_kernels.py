@@ -98,10 +98,54 @@ def test_gkt_cells_seen_by_no_camera_get_only_the_residual():
     torch.nn.init.normal_(attn.output_proj.bias)
     query = torch.randn(1, 3, 8)
     features = torch.randn(1, 2, 8, 4, 6)
-    uv_norm = torch.rand(1, 2, 3, 2, 2)
+    uv_cells = torch.rand(1, 2, 3, 2, 2) * torch.tensor([6.0, 4.0])
     valid = torch.zeros(1, 2, 3, 2, dtype=torch.bool)
     valid[0, 1, 0] = True  # only query 0 is seen, by camera 1
-    out = attn(query, torch.zeros_like(query), features, uv_norm, valid)
+    out = attn(query, torch.zeros_like(query), features, uv_cells, valid)
     bias = attn.output_proj.bias
     torch.testing.assert_close(out[0, 1:], query[0, 1:] + bias)
     assert not torch.allclose(out[0, 0], query[0, 0] + bias)
+
+
+def _identity_gkt(dims: int, heads: int, kernel: tuple[int, int]) -> GeometryKernelAttention:
+    attn = GeometryKernelAttention(dims, heads, kernel, dropout=0.0).eval()
+    with torch.no_grad():
+        for lin in (attn.value_proj, attn.output_proj):
+            lin.weight.copy_(torch.eye(dims))
+            lin.bias.zero_()
+    return attn  # attention weights start at zero -> uniform softmax over the kernel
+
+
+def test_gkt_reads_the_cell_containing_the_projection_and_clamps_the_kernel():
+    h, w, dims = 4, 6, 2
+    # feature (row, col) = (row, col) so the output tells which cells were read
+    rows, cols = torch.meshgrid(torch.arange(h, dtype=torch.float32),
+                                torch.arange(w, dtype=torch.float32), indexing='ij')
+    features = torch.stack([rows, cols])[None, None]  # (1, 1, 2, h, w)
+    uv_cells = torch.tensor([[2.9, 1.2], [0.2, 0.1]]).view(1, 1, 2, 1, 2)  # (col, row)
+    valid = torch.ones(1, 1, 2, 1, dtype=torch.bool)
+    query = torch.zeros(1, 2, dims)
+    single = _identity_gkt(dims, 1, (1, 1))(query, query, features, uv_cells, valid)
+    torch.testing.assert_close(single[0], torch.tensor([[1.0, 2.0], [0.0, 0.0]]))
+    # a 3x5 kernel at cell (row 0, col 0) averages clamped taps: rows {0,0,1}, cols {0,0,0,1,2}
+    kernel = _identity_gkt(dims, 1, (3, 5))(query, query, features, uv_cells, valid)
+    torch.testing.assert_close(kernel[0, 1], torch.tensor([1.0 / 3.0, 3.0 / 5.0]))
+
+
+def test_gkt_feature_cell_uses_the_backbone_stride():
+    """176 input rows give 6 feature rows; pixel row 150 lies in cell floor(150 / 32) = 4."""
+    from insmapper_ros.model.gkt import GKTViewTransformer
+
+    vt = GKTViewTransformer(8, 16, 2, 2, (-30.0, 30.0, -15.0, 15.0), (0.0, 1.0), (1, 1), 1, 1,
+                            2, 1, 0.0)
+    captured = {}
+
+    def spy(module, args):
+        captured['uv_cells'] = args[3]
+    vt.layers[0].cross_attn.register_forward_pre_hook(spy)
+    # a projection that maps every point to pixel (u, v) = (100, 150)
+    proj = torch.zeros(1, 1, 4, 4)
+    proj[0, 0, 0, 3], proj[0, 0, 1, 3], proj[0, 0, 2, 3], proj[0, 0, 3, 3] = 100.0, 150.0, 1, 1
+    vt(torch.randn(1, 1, 8, 6, 10), proj, (176, 320))
+    cells = torch.floor(captured['uv_cells'][0, 0, 0, 0])
+    torch.testing.assert_close(cells, torch.tensor([3.0, 4.0]))
