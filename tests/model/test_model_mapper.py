@@ -189,3 +189,26 @@ def test_layer_output_also_decodes():
     out = LayerOutput(pred_logits=torch.zeros(2, 3, 4), pred_points=torch.rand(2, 3, 5, 2))
     decoded = postprocess(out, BevRange(), max_elements=4)
     assert len(decoded) == 2 and all(len(d) == 4 for d in decoded)
+
+
+def test_seven_camera_rig_predicts():
+    config = tiny_config(num_cameras=7)
+    ks, ts = ring_rig(7)
+    mapper = Mapper.from_config(config, device='cpu')
+    elements = mapper.predict(random_images(7), ks, ts, max_elements=5)
+    assert len(elements) == 5
+    with pytest.raises(InputError, match='expects 7 cameras'):
+        mapper.predict(random_images(6), ks[:6], ts[:6])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', ['small', 'paper_r50'])
+def test_presets_predict_a_full_size_frame(name):
+    """Each preset runs end to end on CPU on six 1600x900 images (paper_r50 takes seconds)."""
+    from insmapper_ros.model.config import preset
+
+    ks, ts = ring_rig(6, width=1600, height=900, focal=1266.0)
+    mapper = Mapper.from_config(preset(name), device='cpu')
+    elements = mapper.predict(random_images(6, width=1600, height=900), ks, ts)
+    assert len(elements) == 50
+    assert all(e.points_m.shape == (20, 2) for e in elements)
