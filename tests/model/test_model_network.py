@@ -84,6 +84,8 @@ def test_train_mode_keeps_backbone_batchnorm_frozen_and_gradients_flow():
     torch.testing.assert_close(bns[-1].running_mean, running)
     assert model.backbone.layer4[0].conv1.weight.grad is not None
     assert model.view_transform.bev_queries.weight.grad is not None
+    gkt_grad = model.view_transform.layers[0].cross_attn.value_proj.weight.grad
+    assert gkt_grad is not None and gkt_grad.abs().sum() > 0  # images reach the loss via GKT
     assert model.queries.point_embed.weight.grad is not None
 
 
