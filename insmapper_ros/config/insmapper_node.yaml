@@ -15,6 +15,7 @@
       preset: small                        # preset name or model config YAML (fresh weights)
       device: auto                         # auto | cpu | cuda
       precision: fp32                      # fp32 | fp16 | bf16
+      threads: 0                           # CPU threads; 0 = torch default (1 is best on a small shared CPU)
     sync:
       slop_s: 0.06
     output:

@@ -42,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model checkpoint; '' = the bundled one (fresh weights if none)")
     p.add_argument('--preset', default='small', help='preset for fresh weights (default: small)')
     p.add_argument('--device', default='auto', choices=('auto', 'cpu', 'cuda'))
+    p.add_argument('--threads', type=int, default=1,
+                   help='CPU threads for the model (default 1: fastest on a small shared CPU)')
     p.add_argument('--out', type=Path, default=ROOT / 'out', help='output folder (replaced)')
     p.add_argument('--pngs', type=int, default=4, help='bird\'s-eye-view PNGs to draw')
     p.add_argument('--max-sets', type=int, default=None, help='replay only this many sets')
@@ -54,6 +56,7 @@ def start_node(args: argparse.Namespace, env: dict[str, str], log_path: Path) ->
     """The node as its own process, with sim time and every prediction kept (threshold 0)."""
     params = {'use_sim_time': 'true', 'model.checkpoint': args.checkpoint or "''",
               'model.preset': args.preset, 'model.device': args.device,
+              'model.threads': str(args.threads),
               'output.score_threshold': '0.0', 'output.max_elements': '50'}
     cmd = [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args']
     for key, value in params.items():

@@ -69,7 +69,8 @@ def bundled_checkpoint(preset: str) -> Path | None:
     return (matching or files or [None])[0]
 
 
-def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> LoadedMapper:
+def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
+                threads: int = 0) -> LoadedMapper:
     """Load from ``checkpoint``, the bundled checkpoint, or fresh weights of ``preset``.
 
     Args:
@@ -77,6 +78,7 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> Lo
         preset: preset name or model config YAML path, used for fresh weights only.
         device: ``auto``, ``cpu`` or ``cuda``.
         precision: ``fp32``, ``fp16`` or ``bf16``.
+        threads: ``torch.set_num_threads`` for inference; 0 keeps torch's default.
 
     Raises:
         NodeStartError: with one clear line naming what failed (the cause is chained).
@@ -87,6 +89,10 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str) -> Lo
         from insmapper_ros.model.config import preset as preset_config
         from insmapper_ros.model.mapper import Mapper
 
+        if threads > 0:
+            import torch
+
+            torch.set_num_threads(threads)
         path = Path(checkpoint) if checkpoint else bundled_checkpoint(preset)
         if path is not None:
             if not path.is_file():

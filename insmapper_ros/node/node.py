@@ -66,7 +66,7 @@ MapperFactory = Callable[[NodeParams], LoadedMapper]
 
 def _default_factory(params: NodeParams) -> LoadedMapper:
     return load_mapper(params.model_checkpoint, params.model_preset, params.model_device,
-                       params.model_precision)
+                       params.model_precision, params.model_threads)
 
 
 class InsMapperNode(Node):

@@ -66,6 +66,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'Model preset name, or a model config YAML path, for fresh weights.'),
     ParamSpec('model.device', 'auto', "'auto', 'cpu' or 'cuda'."),
     ParamSpec('model.precision', 'fp32', "'fp32', 'fp16' or 'bf16'."),
+    ParamSpec('model.threads', 0,
+              'CPU threads for inference (torch.set_num_threads); 0 keeps torch\'s default. '
+              'On a small shared CPU 1 is often fastest (docs/model.md).'),
     ParamSpec('sync.slop_s', DEFAULT_SLOP_S,
               'Largest stamp span of a camera set in seconds.'),
     ParamSpec('output.score_threshold', 0.3,
@@ -108,6 +111,8 @@ def _check_value(name: str, value: Any) -> str | None:
         return f'model.device must be one of {DEVICES}, got {value!r}'
     elif name == 'model.precision' and value not in PRECISIONS:
         return f'model.precision must be one of {PRECISIONS}, got {value!r}'
+    elif name == 'model.threads' and value < 0:
+        return f'model.threads must be >= 0, got {value!r}'
     elif name == 'model.preset' and not value:
         return 'model.preset must not be empty'
     elif name == 'sync.slop_s' and not (math.isfinite(value) and value >= 0.0):
@@ -154,6 +159,7 @@ class NodeParams:
     model_preset: str
     model_device: str
     model_precision: str
+    model_threads: int
     sync_slop_s: float
     output_score_threshold: float
     output_max_elements: int

@@ -86,3 +86,11 @@ def test_ros_free_node_parts_import_without_rclpy():
     code = ('import sys; ' + '; '.join(f'import insmapper_ros.node.{m}' for m in modules)
             + '; assert "rclpy" not in sys.modules, "rclpy imported"')
     subprocess.run([sys.executable, '-c', code], check=True, timeout=120)
+
+
+def test_model_threads_is_validated():
+    from insmapper_ros.node.params import NodeParams, validate
+
+    assert NodeParams.from_values({'model.threads': 2}).model_threads == 2
+    assert NodeParams.from_values({}).model_threads == 0
+    assert 'model.threads' in validate({'model.threads': -1}, running=False)
