@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', type=Path, required=True, help='run folder, e.g. runs/<name>')
     p.add_argument('--resume', nargs='?', const='', default=None, metavar='STATE',
                    help='continue from the newest state in --out (or from STATE)')
+    p.add_argument('--allow-config-change', action='store_true',
+                   help='resume a state written under another model config whose tensors '
+                        'keep their shapes (e.g. a new input size); not an exact resume')
     p.add_argument('--cache-dir', type=Path, default=None,
                    help='decoded-frame cache (default: runs/cache next to --out)')
     p.add_argument('--steps', type=int, help='override train.max_steps')
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = None
         if args.resume is not None:
             resume = Path(args.resume) if args.resume else args.out
-        result = trainer.train(resume, args.stop_at)
+        result = trainer.train(resume, args.stop_at, args.allow_config_change)
     except NonFiniteLossError as err:
         print(f'error: {err}', file=sys.stderr)
         return 3

@@ -173,11 +173,18 @@ class Trainer:
             old.unlink()
             old.with_name(old.name.replace('.state.pt', '.safetensors')).unlink(missing_ok=True)
 
-    def load(self, state_path: Path) -> None:
+    def load(self, state_path: Path, allow_config_change: bool = False) -> None:
         """Restore weights, optimizer, scaler, step and RNG from a training-state file.
 
+        Args:
+            state_path: a ``*.state.pt`` file or a run folder (its newest state).
+            allow_config_change: accept a state written under another model config as long
+                as every weight and optimizer tensor keeps its shape (e.g. a changed input
+                size); the run then no longer continues exactly.
+
         Raises:
-            CheckpointError: missing files or a state of another model config.
+            CheckpointError: missing files, or a state of another model config (unless
+                allowed), or tensors whose shapes differ.
         """
         state_path = latest_state(Path(state_path))
         weights = state_path.with_name(state_path.name.replace('.state.pt', '.safetensors'))
@@ -185,8 +192,11 @@ class Trainer:
             state = torch.load(state_path, map_location='cpu', weights_only=True)
         except (OSError, RuntimeError) as err:
             raise CheckpointError(f'cannot read training state {state_path}: {err}') from err
-        if state['model_config'] != json.dumps(config_to_dict(self.model_config)):
-            raise CheckpointError(f'{state_path} was written for another model config')
+        if (state['model_config'] != json.dumps(config_to_dict(self.model_config))
+                and not allow_config_change):
+            raise CheckpointError(f'{state_path} was written for another model config '
+                                  f'({state["model_config"]}); pass allow_config_change '
+                                  '(--allow-config-change) to continue under this one')
         load_state(unwrap(self.model), read_checkpoint(weights).state_dict, str(weights))
         self.optimizer.load_state_dict(state['optimizer'])
         self.scaler.load_state_dict(state['scaler'])
@@ -255,16 +265,18 @@ class Trainer:
         self.step += 1
         return values, lr, norm
 
-    def train(self, resume: str | Path | None = None, stop_at: int | None = None) -> TrainResult:
+    def train(self, resume: str | Path | None = None, stop_at: int | None = None,
+              allow_config_change: bool = False) -> TrainResult:
         """Train until ``max_steps`` (or ``stop_at``), checkpointing on the way and at the end.
 
         Args:
             resume: a run folder or a ``*.state.pt`` file to continue from.
             stop_at: stop after this many total steps (the schedule still spans
                 ``max_steps``); for splitting a run.
+            allow_config_change: see :meth:`load`.
         """
         if resume is not None:
-            self.load(Path(resume))
+            self.load(Path(resume), allow_config_change)
         end = min(self.config.max_steps, stop_at if stop_at is not None else 1 << 62)
         if self.info.is_main:
             self._write_run_files(resume)

@@ -165,3 +165,18 @@ def test_interrupt_saves_the_state_first(tmp_path, dataset):
     with pytest.raises(KeyboardInterrupt):
         trainer.train()
     assert (tmp_path / 'r' / 'checkpoints' / 'step_0000002.state.pt').is_file()
+
+
+def test_resume_under_another_input_size_needs_the_flag(tmp_path, bag, dataset):
+    from insmapper_ros.errors import CheckpointError
+    from insmapper_ros.model.config import InputConfig
+
+    config, train = tiny_model_config(), tiny_train_config(max_steps=4)
+    Trainer(config, train, dataset, tmp_path / 'r', show_progress=False).train(stop_at=2)
+    other = config.replace(input=InputConfig(height=40, width=72))
+    other_set = BagDataset([bag], other)
+    trainer = Trainer(other, train, other_set, tmp_path / 'r', show_progress=False)
+    with pytest.raises(CheckpointError, match='another model config'):
+        trainer.train(resume=tmp_path / 'r')
+    trainer = Trainer(other, train, other_set, tmp_path / 'r', show_progress=False)
+    assert trainer.train(resume=tmp_path / 'r', allow_config_change=True).step == 4
