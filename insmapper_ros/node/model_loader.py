@@ -58,15 +58,16 @@ class LoadedMapper:
 
 
 def bundled_checkpoint(preset: str) -> Path | None:
-    """The checkpoint shipped in ``insmapper_ros/checkpoints/``, or None when none is bundled.
+    """The checkpoint shipped in ``insmapper_ros/checkpoints/`` for ``preset``, or None.
 
-    With several, the one whose file name contains ``preset`` is taken; ties go to the first in
-    name order.
+    Only a file whose name contains the preset name counts (``insmapper_small.safetensors`` for
+    ``small``), so a config for another rig never picks up a checkpoint it cannot load; ties go
+    to the first in name order.
     """
     folder = Path(__file__).resolve().parents[1] / 'checkpoints'
     files = sorted(folder.glob('*.safetensors')) if folder.is_dir() else []
     matching = [f for f in files if preset in f.name]
-    return (matching or files or [None])[0]
+    return (matching or [None])[0]
 
 
 def load_mapper(checkpoint: str, preset: str, device: str, precision: str,

@@ -30,8 +30,6 @@ def test_fresh_weights_from_a_config_file_predict_and_say_so():
 ])
 def test_load_failures_are_one_clear_error(tmp_path, checkpoint, preset, device, precision,
                                           fragment):
-    if bundled_checkpoint(preset) is not None and not checkpoint:
-        pytest.skip('a checkpoint is bundled: the preset is not used')
     with pytest.raises(NodeStartError, match=fragment):
         load_mapper(checkpoint, preset, device, precision)
 
