@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from insmapper_ros.errors import CheckpointError
+from insmapper_ros.model.state_dict import check_state_dict
 
 
 class BasicBlock(nn.Module):
@@ -153,14 +153,5 @@ def load_torchvision_weights(resnet: ResNet, state_dict: dict[str, torch.Tensor]
         CheckpointError: naming missing or unexpected keys, or the first shape mismatch.
     """
     state = {k: v for k, v in state_dict.items() if not k.startswith('fc.')}
-    own = resnet.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    if missing or unexpected:
-        raise CheckpointError(f'ResNet weights do not match: missing {missing[:5]}, '
-                              f'unexpected {unexpected[:5]}')
-    for key, value in state.items():
-        if value.shape != own[key].shape:
-            raise CheckpointError(f'ResNet weight {key!r} has shape {tuple(value.shape)}, '
-                                  f'expected {tuple(own[key].shape)}')
+    check_state_dict(resnet.state_dict(), state, 'ResNet weights')
     resnet.load_state_dict(state)

@@ -23,6 +23,7 @@ from insmapper_ros.errors import CheckpointError, ConfigError
 from insmapper_ros.map_element import CLASS_NAMES
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import InsMapper, build_model
+from insmapper_ros.model.state_dict import check_state_dict
 
 FORMAT_NAME = 'insmapper_ros.checkpoint'
 FORMAT_VERSION = 1
@@ -155,16 +156,9 @@ def load_state(model: InsMapper, state_dict: dict[str, torch.Tensor], source: st
         CheckpointError: naming missing and unexpected keys, or the first shape mismatch.
     """
     own = model.state_dict()
-    missing = sorted(set(own) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(own))
-    if missing or unexpected:
-        raise CheckpointError(f'{source}: state dict does not match the model: '
-                              f'missing keys {missing}, unexpected keys {unexpected}')
+    check_state_dict(own, state_dict, source)
     cast = {}
     for key, value in state_dict.items():
-        if value.shape != own[key].shape:
-            raise CheckpointError(f'{source}: {key!r} has shape {tuple(value.shape)}, the model '
-                                  f'expects {tuple(own[key].shape)}')
         cast[key] = value.to(own[key].dtype) if value.is_floating_point() else value
     model.load_state_dict(cast, strict=True)
 
