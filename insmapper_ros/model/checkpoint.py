@@ -89,7 +89,12 @@ def save_checkpoint(model: InsMapper, path: str | Path, weights_dtype: str = 'fp
         'code_revision': code_revision(),
         'weights_dtype': weights_dtype,
     }
-    save_file(tensors, str(path), metadata=metadata)
+    # Written next to the target and renamed: a run stopped mid-write never leaves a torn file
+    # under the final name.
+    path = Path(path)
+    partial = path.with_name(path.name + '.partial')
+    save_file(tensors, str(partial), metadata=metadata)
+    partial.replace(path)
 
 
 def _read_metadata(path: Path) -> dict[str, str]:

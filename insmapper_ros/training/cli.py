@@ -42,7 +42,12 @@ def expand_bags(paths: list[Path]) -> list[Path]:
 
 
 def _interrupt(signum: int, frame: object) -> None:
-    """SIGTERM handler: stop like Ctrl-C, so the trainer saves its state first."""
+    """SIGTERM handler: stop like Ctrl-C, so the trainer saves its state first.
+
+    Further SIGTERMs are ignored from here on, so that a second one (a supervisor that
+    repeats it) cannot cut the state save short.
+    """
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt(f'signal {signum}')
 
 
@@ -61,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', type=Path, required=True, help='run folder, e.g. runs/<name>')
     p.add_argument('--resume', nargs='?', const='', default=None, metavar='STATE',
                    help='continue from the newest state in --out (or from STATE)')
+    p.add_argument('--init', type=Path, default=None, metavar='CHECKPOINT',
+                   help='start from the weights of this model checkpoint (*.safetensors) '
+                        'with a fresh optimizer and schedule (fine-tuning); ignored with '
+                        '--resume')
     p.add_argument('--allow-config-change', action='store_true',
                    help='resume a state written under another model config whose tensors '
                         'keep their shapes (e.g. a new input size); not an exact resume')
@@ -131,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         resume = None
         if args.resume is not None:
             resume = Path(args.resume) if args.resume else args.out
-        result = trainer.train(resume, args.stop_at, args.allow_config_change)
+        result = trainer.train(resume, args.stop_at, args.allow_config_change,
+                               init=args.init)
     except NonFiniteLossError as err:
         print(f'error: {err}', file=sys.stderr)
         return 3

@@ -144,6 +144,7 @@ class Trainer:
             raise DataError(f'{len(train_set)} training frames are fewer than one batch of '
                             f'{train_config.batch_size} x {self.info.world_size} processes')
         self.step = 0
+        self._init: str | Path | None = None
         self._epoch_order: tuple[int, list[int]] = (-1, [])
 
     # -- state -------------------------------------------------------------------------------
@@ -160,7 +161,9 @@ class Trainer:
                      'cuda_rng': (torch.cuda.get_rng_state_all()
                                   if torch.cuda.is_available() else []),
                      'model_config': json.dumps(config_to_dict(self.model_config))}
-            torch.save(state, stem.with_suffix('.state.pt'))
+            partial = stem.with_suffix('.state.pt.partial')
+            torch.save(state, partial)
+            partial.replace(stem.with_suffix('.state.pt'))  # never a torn state file
             self._prune(folder)
         barrier(self.info)
         return stem.with_suffix('.safetensors')
@@ -204,6 +207,27 @@ class Trainer:
         if state['cuda_rng'] and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state['cuda_rng'])
         self.step = int(state['step'])
+
+    def init_weights(self, checkpoint: Path) -> None:
+        """Start from the weights of a model checkpoint (fine-tuning, a second phase).
+
+        Only the weights are taken: optimizer, step and schedule start afresh (step 0, with
+        warm-up), unlike :meth:`load`.
+
+        Raises:
+            CheckpointError: an unreadable checkpoint, one of another model config (tensor
+                names or shapes differ), or one of another input or BEV geometry.
+        """
+        stored = read_checkpoint(checkpoint)
+        mine, theirs = config_to_dict(self.model_config), config_to_dict(stored.config)
+        differing = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if differing:
+            raise CheckpointError(
+                f'{checkpoint} was written for another model config (differs in '
+                f'{", ".join(differing)}); --init needs the same config')
+        load_state(unwrap(self.model), {k: v.float() if v.is_floating_point() else v
+                                        for k, v in stored.state_dict.items()},
+                   str(checkpoint))
 
     # -- the loop ----------------------------------------------------------------------------
 
@@ -266,7 +290,8 @@ class Trainer:
         return values, lr, norm
 
     def train(self, resume: str | Path | None = None, stop_at: int | None = None,
-              allow_config_change: bool = False) -> TrainResult:
+              allow_config_change: bool = False, init: str | Path | None = None
+              ) -> TrainResult:
         """Train until ``max_steps`` (or ``stop_at``), checkpointing on the way and at the end.
 
         Args:
@@ -274,9 +299,14 @@ class Trainer:
             stop_at: stop after this many total steps (the schedule still spans
                 ``max_steps``); for splitting a run.
             allow_config_change: see :meth:`load`.
+            init: a model checkpoint to start from (:meth:`init_weights`); ignored when
+                resuming, since the state already holds the weights.
         """
         if resume is not None:
             self.load(Path(resume), allow_config_change)
+        elif init is not None:
+            self.init_weights(Path(init))
+        self._init = init
         end = min(self.config.max_steps, stop_at if stop_at is not None else 1 << 62)
         if self.info.is_main:
             self._write_run_files(resume)
@@ -385,6 +415,7 @@ class Trainer:
                'train_bags': self.train_set.bags, 'train_frames': len(self.train_set),
                'val_bags': self.val_set.bags if self.val_set is not None else [],
                'resumed_from': str(resume) if resume is not None else None,
+               'initialised_from': str(self._init) if self._init is not None else None,
                'start_step': self.step, 'argv': sys.argv}
         name = 'run.json' if resume is None else f'run_resume_{self.step:07d}.json'
         (self.out / name).write_text(json.dumps(run, indent=2))

@@ -180,3 +180,67 @@ def test_resume_under_another_input_size_needs_the_flag(tmp_path, bag, dataset):
         trainer.train(resume=tmp_path / 'r')
     trainer = Trainer(other, train, other_set, tmp_path / 'r', show_progress=False)
     assert trainer.train(resume=tmp_path / 'r', allow_config_change=True).step == 4
+
+
+def test_init_takes_the_weights_but_starts_a_fresh_schedule(tmp_path, bag, dataset):
+    from insmapper_ros.errors import CheckpointError
+    from insmapper_ros.model.config import InputConfig
+
+    config, train = tiny_model_config(), tiny_train_config(max_steps=3, checkpoint_every=100)
+    first = Trainer(config, train, dataset, tmp_path / 'a', show_progress=False)
+    first.train()
+    checkpoint = tmp_path / 'a' / 'checkpoints' / 'step_0000003.safetensors'
+    trained = _weights(first)
+
+    second = Trainer(config, train, dataset, tmp_path / 'b', show_progress=False)
+    second.init_weights(checkpoint)
+    assert second.step == 0
+    assert all(torch.equal(trained[k], v) for k, v in _weights(second).items())
+    assert not second.optimizer.state  # fresh AdamW moments
+    result = second.train(init=checkpoint)  # through train(): runs all 3 steps of its own
+    assert result.step == 3
+    run = json.loads((tmp_path / 'b' / 'run.json').read_text())
+    assert run['initialised_from'] == str(checkpoint) and run['start_step'] == 0
+
+    other = config.replace(input=InputConfig(height=40, width=72))
+    wrong = Trainer(other, train, BagDataset([bag], other), tmp_path / 'c', show_progress=False)
+    with pytest.raises(CheckpointError, match='input'):
+        wrong.init_weights(checkpoint)
+
+
+def test_sigterm_to_a_detached_cli_run_saves_the_state(tmp_path, bag):
+    """A ``nohup ... &`` trainer (own session, no terminal) stopped by SIGTERM keeps its steps."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    config = tmp_path / 'train.yaml'
+    model = config_to_dict(tiny_model_config())
+    config.write_text(yaml.safe_dump({'model': model, 'train': {
+        'max_steps': 100000, 'batch_size': 1, 'warmup_steps': 2, 'checkpoint_every': 100000,
+        'log_every': 1, 'keep_checkpoints': 0, 'precision': 'fp32'}}))
+    out = tmp_path / 'run'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'insmapper_ros.cli', 'train', '--config', str(config),
+         '--train', str(bag), '--out', str(out), '--threads', '1', '--no-progress'],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        start_new_session=True, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        csv_path = out / 'train.csv'
+        while time.monotonic() < deadline and proc.poll() is None:
+            if csv_path.is_file() and len(csv_path.read_text().splitlines()) >= 3:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()[0]
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, output
+    assert 'interrupted' in output
+    states = sorted((out / 'checkpoints').glob('step_*.state.pt'))
+    assert states, output
+    assert int(states[-1].name[5:12]) >= 2
