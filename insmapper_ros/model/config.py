@@ -193,19 +193,31 @@ class AuxConfig:
     """MapTRv2 convergence aids, off by default (not part of the InsMapper paper setting).
 
     Attributes:
-        one_to_many_groups: extra query groups for one-to-many matching; 0 = off. Reserved
-            for the training issue: a non-zero value is rejected by ``build_model`` for now.
+        one_to_many_groups: k, groups of Q extra instance queries for MapTRv2's one-to-many
+            matching during training (MapTRv2 ``k_one2many`` 6); 0 = off. The extra queries
+            run in training mode only (``extras['one_to_many_logits']`` and
+            ``extras['one_to_many_points']``) and never at inference.
+        one_to_many_weight: lambda, factor of the ``o2m.*`` losses in the total (MapTRv2
+            ``lambda_one2many`` 1.0); must be > 0 (used only when the groups are on).
         bev_seg_classes: K_seg of the auxiliary BEV segmentation head; 0 = off. When on, the
             model adds ``extras['bev_seg']`` (B, K_seg, X, Y) logits.
     """
 
     one_to_many_groups: int = 0
+    one_to_many_weight: float = 1.0
     bev_seg_classes: int = 0
 
     def __post_init__(self) -> None:
-        """Validate the counts."""
-        if self.one_to_many_groups < 0 or self.bev_seg_classes < 0:
-            raise ConfigError(f'aux counts must be >= 0: {self}')
+        """Validate the counts and the weight."""
+        if self.one_to_many_groups < 0:
+            raise ConfigError(f'aux.one_to_many_groups = {self.one_to_many_groups!r} must be '
+                              '>= 0 (0 = off)')
+        if not 0.0 < self.one_to_many_weight < float('inf'):
+            raise ConfigError(f'aux.one_to_many_weight = {self.one_to_many_weight!r} must be '
+                              'a finite value > 0')
+        if self.bev_seg_classes < 0:
+            raise ConfigError(f'aux.bev_seg_classes = {self.bev_seg_classes!r} must be >= 0 '
+                              '(0 = off)')
 
 
 @dataclass(frozen=True)

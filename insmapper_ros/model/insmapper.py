@@ -6,6 +6,15 @@ X/Y BEV cells along base_link x/y, Q instances, P points per instance, K classes
 Data flow: images (B, N, 3, H, W) -> ResNet C5 -> one-level FPN (B, N, d, h, w) -> GKT view
 transformer (B, d, Y, X) -> queries (Q*P, 2d) -> inner-instance query fusion -> decoder layers
 (each with its own classification and regression heads) -> :class:`ModelOutput`.
+
+With ``aux.one_to_many_groups`` = k > 0 and the module in training mode, the k*Q one-to-many
+queries (:class:`~insmapper_ros.model.queries.OneToManyQueries`) run through the same fusion,
+reference-point layer, decoder and heads in a second pass over the same BEV features. That is
+MapTRv2's joint pass with a self-attention mask between the two sets, computed without the
+mask: no attention crosses the sets and every other operation works per query or per
+instance, so the one-to-one outputs are exactly those of k = 0 (the one-to-one pass also runs
+first, so it draws the same dropout and random-blocking numbers). In eval mode the extra
+queries are not run.
 """
 
 from __future__ import annotations
@@ -13,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from insmapper_ros.errors import ConfigError, InputError
+from insmapper_ros.errors import InputError
 from insmapper_ros.model.aggregation import FeatureAggregation
 from insmapper_ros.model.backbone import ResNet
 from insmapper_ros.model.config import ModelConfig
@@ -21,8 +30,13 @@ from insmapper_ros.model.decoder import DecoderLayer, MapDecoder
 from insmapper_ros.model.gkt import GKTViewTransformer
 from insmapper_ros.model.heads import BevSegmentationHead, ClassificationHead, RegressionHead
 from insmapper_ros.model.neck import SingleLevelFPN
-from insmapper_ros.model.outputs import LayerOutput, ModelOutput
-from insmapper_ros.model.queries import QueryFusion, QueryGenerator
+from insmapper_ros.model.outputs import (
+    ONE_TO_MANY_LOGITS,
+    ONE_TO_MANY_POINTS,
+    LayerOutput,
+    ModelOutput,
+)
+from insmapper_ros.model.queries import OneToManyQueries, QueryFusion, QueryGenerator
 
 
 class InsMapper(nn.Module):
@@ -33,12 +47,14 @@ class InsMapper(nn.Module):
         backbone, neck, view_transform, queries, fusion, decoder: the parts.
         cls_heads: one classification head per decoder layer.
         bev_seg_head: optional auxiliary BEV segmentation head.
+        one_to_many: optional one-to-many queries (run in training mode only).
     """
 
     def __init__(self, config: ModelConfig, backbone: ResNet, neck: SingleLevelFPN,
                  view_transform: GKTViewTransformer, queries: QueryGenerator,
                  fusion: QueryFusion, decoder: MapDecoder, cls_heads: list[ClassificationHead],
-                 bev_seg_head: BevSegmentationHead | None) -> None:
+                 bev_seg_head: BevSegmentationHead | None,
+                 one_to_many: OneToManyQueries | None = None) -> None:
         super().__init__()
         self.config = config
         self.backbone = backbone
@@ -50,6 +66,7 @@ class InsMapper(nn.Module):
         self.decoder = decoder
         self.cls_heads = nn.ModuleList(cls_heads)
         self.bev_seg_head = bev_seg_head
+        self.one_to_many = one_to_many
 
     def forward(self, images: torch.Tensor, projections: torch.Tensor) -> ModelOutput:
         """Predict map instances for a batch of multi-camera frames.
@@ -64,7 +81,10 @@ class InsMapper(nn.Module):
         Returns:
             :class:`ModelOutput`: ``pred_logits`` (B, Q, K), ``pred_points`` (B, Q, P, 2)
             normalised over the BEV range, ``aux_outputs`` for every earlier decoder layer, and
-            ``extras['bev_seg']`` (B, K_seg, X, Y) when the BEV segmentation head is on.
+            ``extras['bev_seg']`` (B, K_seg, X, Y) when the BEV segmentation head is on. In
+            training mode with one-to-many queries also ``extras[ONE_TO_MANY_LOGITS]``
+            (L, B, k*Q, K) and ``extras[ONE_TO_MANY_POINTS]`` (L, B, k*Q, P, 2), every decoder
+            layer, first layer first (see :mod:`insmapper_ros.model.outputs`).
         """
         cfg = self.config
         if images.dim() != 5 or images.shape[2] != 3:
@@ -83,39 +103,60 @@ class InsMapper(nn.Module):
         bev_shape = bev.shape[2:]
         bev_tokens = bev.flatten(2).transpose(1, 2)  # (B, Y*X, d)
 
-        dims = cfg.embed_dims
-        query = self.queries().to(bev.dtype)[None].expand(batch, -1, -1)  # (B, Q*P, 2d)
-        query_pos, content = query[..., :dims], query[..., dims:]
-        content = self.fusion(query_pos, content)
-        reference = self.reference_points(query_pos).sigmoid()  # (B, Q*P, 2)
-        layer_features, layer_points = self.decoder(content, query_pos, bev_tokens,
-                                                    tuple(bev_shape), reference)
-
-        num_q, num_p = cfg.queries.num_instances, cfg.queries.num_points
-        layers = []
-        for cls_head, feats, points in zip(self.cls_heads, layer_features, layer_points,
-                                           strict=True):
-            # (B, Q*P, d) -> (B, Q, P, d), classify the instance mean
-            logits = cls_head(feats.view(batch, num_q, num_p, dims).mean(2))
-            layers.append(LayerOutput(pred_logits=logits,
-                                      pred_points=points.view(batch, num_q, num_p, 2)))
+        layers = self._decode(self.queries(), cfg.queries.num_instances, bev_tokens,
+                              tuple(bev_shape))
         extras = {}
         if self.bev_seg_head is not None:
             extras['bev_seg'] = self.bev_seg_head(bev)
+        if self.one_to_many is not None and self.training:
+            many = self._decode(self.one_to_many(self.queries),
+                                self.one_to_many.num_extra_instances, bev_tokens,
+                                tuple(bev_shape))
+            extras[ONE_TO_MANY_LOGITS] = torch.stack([m.pred_logits for m in many])
+            extras[ONE_TO_MANY_POINTS] = torch.stack([m.pred_points for m in many])
         last = layers[-1]
         return ModelOutput(pred_logits=last.pred_logits, pred_points=last.pred_points,
                            aux_outputs=layers[:-1], extras=extras)
+
+    def _decode(self, queries: torch.Tensor, num_instances: int, bev_tokens: torch.Tensor,
+                bev_shape: tuple[int, int]) -> list[LayerOutput]:
+        """Fusion, reference points, decoder and heads for one query set.
+
+        Args:
+            queries: (Q'*P, 2d) query embeddings, instance-major (Q' = ``num_instances``).
+            num_instances: Q'.
+            bev_tokens: (B, Y*X, d) BEV features.
+            bev_shape: (Y, X).
+
+        Returns:
+            one :class:`LayerOutput` per decoder layer: (B, Q', K) logits and (B, Q', P, 2)
+            normalised points.
+        """
+        batch = bev_tokens.shape[0]
+        dims, num_p = self.config.embed_dims, self.config.queries.num_points
+        query = queries.to(bev_tokens.dtype)[None].expand(batch, -1, -1)  # (B, Q'*P, 2d)
+        query_pos, content = query[..., :dims], query[..., dims:]
+        content = self.fusion(query_pos, content)
+        reference = self.reference_points(query_pos).sigmoid()  # (B, Q'*P, 2)
+        layer_features, layer_points = self.decoder(content, query_pos, bev_tokens, bev_shape,
+                                                    reference)
+        layers = []
+        for cls_head, feats, points in zip(self.cls_heads, layer_features, layer_points,
+                                           strict=True):
+            # (B, Q'*P, d) -> (B, Q', P, d), classify the instance mean
+            logits = cls_head(feats.view(batch, num_instances, num_p, dims).mean(2))
+            layers.append(LayerOutput(pred_logits=logits,
+                                      pred_points=points.view(batch, num_instances, num_p, 2)))
+        return layers
 
 
 def build_model(config: ModelConfig) -> InsMapper:
     """Wire the network from its config; the one place where alternatives are chosen.
 
-    Raises:
-        ConfigError: for a switch that is reserved but not implemented (one-to-many groups).
+    With ``aux.one_to_many_groups`` = 0 the state dict has no one-to-many entries; with k > 0
+    it adds ``one_to_many.instance_embed.weight`` (k*Q, 2d), or ``one_to_many.point_embed.weight``
+    (k*Q*P, 2d) for the ``basic`` scheme, initialised without moving the global RNG.
     """
-    if config.aux.one_to_many_groups:
-        raise ConfigError(f'aux.one_to_many_groups = {config.aux.one_to_many_groups} is '
-                          'reserved for the training issue and not implemented; use 0')
     d, vt, dec, q = config.embed_dims, config.view_transform, config.decoder, config.queries
     backbone = ResNet(config.backbone.depth, config.backbone.frozen_stages,
                       config.backbone.norm_eval)
@@ -140,5 +181,8 @@ def build_model(config: ModelConfig) -> InsMapper:
     cls_heads = [ClassificationHead(d, config.num_classes) for _ in range(dec.num_layers)]
     bev_seg = (BevSegmentationHead(d, config.aux.bev_seg_classes)
                if config.aux.bev_seg_classes else None)
+    groups = config.aux.one_to_many_groups
+    one_to_many = (OneToManyQueries(q.scheme, groups, q.num_instances, q.num_points, d)
+                   if groups else None)
     return InsMapper(config, backbone, neck, view_transform, queries, fusion, decoder,
-                     cls_heads, bev_seg)
+                     cls_heads, bev_seg, one_to_many)

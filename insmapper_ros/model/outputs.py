@@ -9,6 +9,12 @@ from dataclasses import dataclass, field
 
 import torch
 
+ONE_TO_MANY_LOGITS = 'one_to_many_logits'
+"""``extras`` key: (L, B, k*Q, K) logits of the one-to-many queries, every decoder layer (first
+layer first); present in training mode with ``aux.one_to_many_groups`` = k > 0 only."""
+ONE_TO_MANY_POINTS = 'one_to_many_points'
+"""``extras`` key: (L, B, k*Q, P, 2) normalised points of the one-to-many queries (as above)."""
+
 
 @dataclass
 class LayerOutput:
@@ -33,7 +39,8 @@ class ModelOutput(LayerOutput):
         aux_outputs: one :class:`LayerOutput` per earlier decoder layer, first layer first
             (empty with a single-layer decoder).
         extras: optional named auxiliary tensors (for example a BEV segmentation map) that
-            optional training aids add; empty for the paper configuration.
+            optional training aids add; empty for the paper configuration. Keys:
+            ``bev_seg`` and :data:`ONE_TO_MANY_LOGITS` / :data:`ONE_TO_MANY_POINTS`.
     """
 
     aux_outputs: list[LayerOutput] = field(default_factory=list)

@@ -16,6 +16,13 @@ positional part is returned unchanged **[our choice]**:
     ``ffn``: MLP over the concatenated P contents of an instance, residual, LayerNorm.
     ``attention``: self-attention over the P queries of each instance (positional part added to
         q and k), residual, LayerNorm **[our choice]** (the paper's f).
+
+One-to-many queries (MapTRv2's convergence aid, ``aux.one_to_many_groups`` = k > 0, training
+only): k * Q extra instances in the same instance-major layout, extra instance ``g * Q + i``
+with its own learned instance embedding plus the point queries of one-to-one instance ``i``
+(``hierarchical``: the shared P point queries, as MapTRv2; ``hybrid``: instance ``i``'s own P
+point queries) **[our choice]**; ``basic`` has no instance embedding and gets k * Q * P
+independent embeddings of its own.
 """
 
 from __future__ import annotations
@@ -118,3 +125,68 @@ class QueryFusion(nn.Module):
             qk = grouped + query_pos.reshape(-1, self.num_points, dims)
             update = self.attn(qk, qk, grouped, need_weights=False)[0]
         return self.norm(grouped + self.dropout(update)).view(batch, total, dims)
+
+
+def _side_generator() -> torch.Generator:
+    """A generator seeded from a copy of the global one; the global stream does not move.
+
+    The one-to-many embeddings draw from it, so that every other weight initialises exactly
+    as with k = 0 under the same ``torch.manual_seed``.
+    """
+    copy = torch.Generator()
+    copy.set_state(torch.get_rng_state())
+    seed = int(torch.randint(0, 1 << 62, (1,), generator=copy))
+    return torch.Generator().manual_seed(seed)
+
+
+def _embedding(rows: int, dims: int, generator: torch.Generator) -> nn.Embedding:
+    """An ``nn.Embedding`` with N(0, 1) weights (its default) drawn from ``generator``."""
+    embed = nn.Embedding(rows, dims, _weight=torch.empty(rows, dims))
+    nn.init.normal_(embed.weight, generator=generator)
+    return embed
+
+
+class OneToManyQueries(nn.Module):
+    """The k * Q extra instance queries of one-to-many training (see the module docstring).
+
+    Args:
+        scheme: the :class:`QueryGenerator` scheme they extend.
+        groups: k > 0.
+        num_instances: Q of the one-to-one set.
+        num_points: P.
+        embed_dims: d (each query is 2d wide).
+    """
+
+    def __init__(self, scheme: str, groups: int, num_instances: int, num_points: int,
+                 embed_dims: int) -> None:
+        super().__init__()
+        if groups <= 0:
+            raise ConfigError(f'one-to-many groups = {groups!r} must be > 0')
+        if scheme not in ('basic', 'hierarchical', 'hybrid'):
+            raise ConfigError(f'unknown query scheme {scheme!r}')
+        self.scheme = scheme
+        self.groups = groups
+        self.num_instances = num_instances
+        self.num_points = num_points
+        generator = _side_generator()
+        if scheme == 'basic':
+            self.point_embed = _embedding(groups * num_instances * num_points, 2 * embed_dims,
+                                          generator)
+        else:
+            self.instance_embed = _embedding(groups * num_instances, 2 * embed_dims, generator)
+
+    @property
+    def num_extra_instances(self) -> int:
+        """The number of extra instances, k * Q."""
+        return self.groups * self.num_instances
+
+    def forward(self, queries: QueryGenerator) -> torch.Tensor:
+        """(k*Q*P, 2d) extra queries, instance-major, sharing ``queries``' point embeddings."""
+        if self.scheme == 'basic':
+            return self.point_embed.weight
+        dims = self.instance_embed.weight.shape[-1]
+        # (k, Q, 1, 2d) + (1, Q or 1, P, 2d) -> (k*Q*P, 2d)
+        instance = self.instance_embed.weight.view(self.groups, self.num_instances, 1, dims)
+        point = queries.point_embed.weight.view(1, -1 if self.scheme == 'hybrid' else 1,
+                                                self.num_points, dims)
+        return (instance + point).flatten(0, 2)

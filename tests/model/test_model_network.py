@@ -124,8 +124,8 @@ def test_bev_segmentation_head_is_optional():
         out = model(*_inputs(config))
     vt = config.view_transform
     assert out.extras['bev_seg'].shape == (1, 3, vt.bev_x, vt.bev_y)
-    with pytest.raises(ConfigError, match='one_to_many'):
-        build_model(tiny_config().replace(aux=AuxConfig(one_to_many_groups=1)))
+    with pytest.raises(ConfigError, match='one_to_many_groups = -1'):
+        AuxConfig(one_to_many_groups=-1)
 
 
 def test_a_camera_that_sees_the_bev_changes_it():
