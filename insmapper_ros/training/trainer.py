@@ -18,7 +18,9 @@ Run folder (``out``)::
     model.safetensors              the final model
 
 Optional MapTRv2 aid: with ``aux.bev_seg_classes`` > 0 in the model config, ``loss_seg``
-(:mod:`insmapper_ros.training.bev_seg`) joins the total.
+(:mod:`insmapper_ros.training.bev_seg`) joins the total; with ``aux.one_to_many_groups`` > 0,
+the ``o2m.*`` losses of the one-to-many queries (:mod:`insmapper_ros.training.one_to_many`)
+and their weighted sum ``o2m.loss`` do.
 
 Deviations from MapTR: single-process GT normalisation per rank (no ``reduce_mean`` of the
 positive count across ranks); the loss check all-reduces one finite flag per step.
@@ -42,7 +44,7 @@ from torch.utils.data import DistributedSampler
 from insmapper_ros.errors import CheckpointError, DataError, InsMapperError
 from insmapper_ros.model.checkpoint import code_revision, load_state, read_checkpoint
 from insmapper_ros.model.checkpoint import save_checkpoint as save_model
-from insmapper_ros.model.config import ModelConfig, config_to_dict
+from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
@@ -52,6 +54,7 @@ from insmapper_ros.training.config import TrainConfig, save_train_config
 from insmapper_ros.training.dataset import BagDataset, collate
 from insmapper_ros.training.distributed import DistInfo, barrier, unwrap, wrap_model
 from insmapper_ros.training.losses import SetCriterion
+from insmapper_ros.training.one_to_many import OneToManyCriterion
 from insmapper_ros.training.schedule import build_optimizer, set_lr
 
 
@@ -133,6 +136,10 @@ class Trainer:
         self.model = wrap_model(build_model(model_config).train(), self.info)
         self.optimizer = build_optimizer(self.model, train_config)
         self.criterion = SetCriterion(bev_range=bev_range_of(model_config.bev_range_m))
+        aux = model_config.aux
+        self.one_to_many = (OneToManyCriterion(self.criterion, aux.one_to_many_groups,
+                                               aux.one_to_many_weight)
+                            if aux.one_to_many_groups else None)
         self.autocast_dtype = _autocast_dtype(train_config.precision, self.info.device)
         self.scaler = torch.amp.GradScaler(
             'cuda', enabled=self.autocast_dtype == torch.float16)
@@ -195,8 +202,13 @@ class Trainer:
             state = torch.load(state_path, map_location='cpu', weights_only=True)
         except (OSError, RuntimeError) as err:
             raise CheckpointError(f'cannot read training state {state_path}: {err}') from err
-        if (state['model_config'] != json.dumps(config_to_dict(self.model_config))
-                and not allow_config_change):
+        # Compared after parsing, so that a state written before a config field was added
+        # (it then takes its default) still resumes.
+        try:
+            stored = config_to_dict(config_from_dict(json.loads(state['model_config'])))
+        except (ValueError, InsMapperError):
+            stored = None
+        if stored != config_to_dict(self.model_config) and not allow_config_change:
             raise CheckpointError(f'{state_path} was written for another model config '
                                   f'({state["model_config"]}); pass allow_config_change '
                                   '(--allow-config-change) to continue under this one')
@@ -262,11 +274,15 @@ class Trainer:
                    if self.autocast_dtype is not None else nullcontext())
         with context:
             output = self.model(images, projections)
-        losses = self.criterion(_float_output(output), targets)
+        floated = _float_output(output)
+        losses = self.criterion(floated, targets)
         if 'bev_seg' in output.extras:
             masks = torch.stack([s.bev_mask for s in samples])
             losses['loss_seg'] = bev_seg_loss(output.extras['bev_seg'], masks)
             losses['loss'] = losses['loss'] + losses['loss_seg']
+        if self.one_to_many is not None:
+            losses.update(self.one_to_many(floated, targets))
+            losses['loss'] = losses['loss'] + losses['o2m.loss']
         total = losses['loss']
         finite = torch.isfinite(total).to(torch.float32).reshape(1)
         if self.info.distributed:
