@@ -190,3 +190,16 @@ def test_k0_state_dict_matches_the_shipped_checkpoint():
     assert set(model.state_dict()) == set(stored.state_dict)
     assert model.one_to_many is None
     assert not any('one_to_many' in k for k in model.state_dict())
+
+
+def test_a_k_checkpoint_loads_and_predicts_like_k0(tmp_path):
+    from insmapper_ros.model.checkpoint import save_checkpoint
+
+    base, plain, many = _pair(2)
+    path = tmp_path / 'o2m.safetensors'
+    save_checkpoint(many, path)
+    loaded = load_model(path)  # eval mode
+    assert loaded.config.aux.one_to_many_groups == 2
+    images, projections = _inputs(base, batch=1)
+    with torch.no_grad():
+        _assert_same(loaded(images, projections), plain.eval()(images, projections))

@@ -85,3 +85,15 @@ def test_a_state_from_before_the_weight_field_resumes(tmp_path, bag):
     with pytest.raises(CheckpointError, match='another model config'):
         Trainer(_config(), tiny_train_config(max_steps=1), BagDataset([bag], config),
                 tmp_path / 'run3', show_progress=False).load(state_path)
+
+
+def test_the_shipped_o2m_training_yaml_is_the_small_recipe_plus_the_groups():
+    from pathlib import Path
+
+    from insmapper_ros.training.config import load_train_config
+
+    folder = Path(__file__).resolve().parents[2] / 'insmapper_ros' / 'config'
+    model, train = load_train_config(folder / 'train_small_o2m.yaml')
+    small, small_train = load_train_config(folder / 'train_small.yaml')
+    assert model.aux.one_to_many_groups > 0 and model.aux.one_to_many_weight == 1.0
+    assert model.replace(aux=small.aux) == small and train == small_train
