@@ -5,25 +5,14 @@ import json
 
 import pytest
 import torch
-from training_helpers import make_bags, tiny_model_config, tiny_train_config
+from training_helpers import tiny_model_config, tiny_train_config
 
 from insmapper_ros.errors import CheckpointError
 from insmapper_ros.model.config import AuxConfig, config_to_dict
 from insmapper_ros.training.dataset import BagDataset
 from insmapper_ros.training.trainer import Trainer
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope='module')
-def bag(tmp_path_factory):
-    return make_bags(tmp_path_factory.mktemp('worlds') / 'w', '3:4', poses=3)[0]
+pytestmark = pytest.mark.usefixtures('one_thread')
 
 
 def _config(groups=2, weight=1.0):

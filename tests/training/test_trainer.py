@@ -4,7 +4,7 @@ import json
 import pytest
 import torch
 import yaml
-from training_helpers import make_bags, tiny_model_config, tiny_train_config
+from training_helpers import tiny_model_config, tiny_train_config
 
 from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import config_to_dict
@@ -13,18 +13,7 @@ from insmapper_ros.training.config import load_train_config
 from insmapper_ros.training.dataset import BagDataset
 from insmapper_ros.training.trainer import NonFiniteLossError, Trainer
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope='module')
-def bag(tmp_path_factory):
-    return make_bags(tmp_path_factory.mktemp('worlds') / 'w', '3:4', poses=3)[0]
+pytestmark = pytest.mark.usefixtures('one_thread')
 
 
 @pytest.fixture(scope='module')
