@@ -68,8 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='continue from the newest state in --out (or from STATE)')
     p.add_argument('--init', type=Path, default=None, metavar='CHECKPOINT',
                    help='start from the weights of this model checkpoint (*.safetensors) '
-                        'with a fresh optimizer and schedule (fine-tuning); ignored with '
-                        '--resume')
+                        'with a fresh optimizer and schedule (fine-tuning; the config may '
+                        'differ in aux only); ignored with --resume')
     p.add_argument('--allow-config-change', action='store_true',
                    help='resume a state written under another model config whose tensors '
                         'keep their shapes (e.g. a new input size); not an exact resume')

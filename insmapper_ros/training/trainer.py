@@ -57,6 +57,9 @@ from insmapper_ros.training.losses import SetCriterion
 from insmapper_ros.training.one_to_many import OneToManyCriterion
 from insmapper_ros.training.schedule import build_optimizer, set_lr
 
+# State-dict prefixes of the optional convergence aids, which --init may add or drop.
+AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.')
+
 
 class NonFiniteLossError(InsMapperError):
     """A loss turned NaN or infinite; the message lists every loss term at that step."""
@@ -224,22 +227,33 @@ class Trainer:
         """Start from the weights of a model checkpoint (fine-tuning, a second phase).
 
         Only the weights are taken: optimizer, step and schedule start afresh (step 0, with
-        warm-up), unlike :meth:`load`.
+        warm-up), unlike :meth:`load`. The configs must be equal except for ``aux`` (the
+        convergence aids): the aids' own tensors (``one_to_many.*``, ``bev_seg_head.*``) keep
+        their fresh initialisation when the checkpoint lacks them and are dropped when this
+        model has none; every other tensor must be there with its shape.
 
         Raises:
-            CheckpointError: an unreadable checkpoint, one of another model config (tensor
-                names or shapes differ), or one of another input or BEV geometry.
+            CheckpointError: an unreadable checkpoint, one of another model config (outside
+                ``aux``), or tensors that do not fit.
         """
         stored = read_checkpoint(checkpoint)
         mine, theirs = config_to_dict(self.model_config), config_to_dict(stored.config)
         differing = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-        if differing:
+        if set(differing) - {'aux'}:
             raise CheckpointError(
                 f'{checkpoint} was written for another model config (differs in '
-                f'{", ".join(differing)}); --init needs the same config')
-        load_state(unwrap(self.model), {k: v.float() if v.is_floating_point() else v
-                                        for k, v in stored.state_dict.items()},
-                   str(checkpoint))
+                f'{", ".join(differing)}); --init needs the same config (aux may differ)')
+        state = {k: v.float() if v.is_floating_point() else v
+                 for k, v in stored.state_dict.items()}
+        if differing:
+            own = unwrap(self.model).state_dict()
+            foreign = sorted(k for k in set(own) ^ set(state) if not k.startswith(AUX_PREFIXES))
+            if foreign:
+                raise CheckpointError(f'{checkpoint}: tensors outside the aux modules do not '
+                                      f'match the model: {foreign[:5]}')
+            state = {k: v for k, v in state.items() if k in own}
+            state.update({k: v for k, v in own.items() if k not in state})
+        load_state(unwrap(self.model), state, str(checkpoint))
 
     # -- the loop ----------------------------------------------------------------------------
 

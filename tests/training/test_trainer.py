@@ -233,3 +233,27 @@ def test_sigterm_to_a_detached_cli_run_saves_the_state(tmp_path, bag):
     states = sorted((out / 'checkpoints').glob('step_*.state.pt'))
     assert states, output
     assert int(states[-1].name[5:12]) >= 2
+
+
+def test_init_may_add_or_drop_the_aux_modules_only(tmp_path, dataset):
+    from insmapper_ros.model.config import AuxConfig
+
+    config, train = tiny_model_config(), tiny_train_config(max_steps=2, checkpoint_every=100)
+    plain = Trainer(config, train, dataset, tmp_path / 'a', show_progress=False)
+    plain.train()
+    checkpoint = tmp_path / 'a' / 'checkpoints' / 'step_0000002.safetensors'
+    trained = _weights(plain)
+
+    o2m = config.replace(aux=AuxConfig(one_to_many_groups=2))
+    torch.manual_seed(123)
+    grown = Trainer(o2m, train, dataset, tmp_path / 'b', show_progress=False)
+    fresh_extra = grown.model.state_dict()['one_to_many.instance_embed.weight'].clone()
+    grown.init_weights(checkpoint)
+    weights = _weights(grown)
+    assert all(torch.equal(trained[k], weights[k]) for k in trained)
+    assert torch.equal(weights['one_to_many.instance_embed.weight'], fresh_extra)
+
+    grown.save()  # a checkpoint with the extra embeddings back into a plain model
+    back = Trainer(config, train, dataset, tmp_path / 'c', show_progress=False)
+    back.init_weights(tmp_path / 'b' / 'checkpoints' / 'step_0000000.safetensors')
+    assert all(torch.equal(trained[k], v) for k, v in _weights(back).items())
