@@ -154,7 +154,6 @@ class Trainer:
             raise DataError(f'{len(train_set)} training frames are fewer than one batch of '
                             f'{train_config.batch_size} x {self.info.world_size} processes')
         self.step = 0
-        self._init: str | Path | None = None
         self._epoch_order: tuple[int, list[int]] = (-1, [])
 
     # -- state -------------------------------------------------------------------------------
@@ -243,8 +242,7 @@ class Trainer:
             raise CheckpointError(
                 f'{checkpoint} was written for another model config (differs in '
                 f'{", ".join(differing)}); --init needs the same config (aux may differ)')
-        state = {k: v.float() if v.is_floating_point() else v
-                 for k, v in stored.state_dict.items()}
+        state = dict(stored.state_dict)  # load_state casts fp16 to the model's dtype
         if differing:
             own = unwrap(self.model).state_dict()
             foreign = sorted(k for k in set(own) ^ set(state) if not k.startswith(AUX_PREFIXES))
@@ -336,10 +334,9 @@ class Trainer:
             self.load(Path(resume), allow_config_change)
         elif init is not None:
             self.init_weights(Path(init))
-        self._init = init
         end = min(self.config.max_steps, stop_at if stop_at is not None else 1 << 62)
         if self.info.is_main:
-            self._write_run_files(resume)
+            self._write_run_files(resume, init if resume is None else None)
         bar = self._progress_bar(end)
         log_file, writer = None, None
         last_losses: dict[str, float] = {}
@@ -437,7 +434,7 @@ class Trainer:
         return tqdm(total=end, initial=self.step, unit='step', file=sys.stderr,
                     dynamic_ncols=True, mininterval=2.0)
 
-    def _write_run_files(self, resume: str | Path | None) -> None:
+    def _write_run_files(self, resume: str | Path | None, init: str | Path | None) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         save_train_config(self.model_config, self.config, self.out / 'config.yaml')
         run = {'code_revision': code_revision(), 'torch': torch.__version__,
@@ -445,7 +442,7 @@ class Trainer:
                'train_bags': self.train_set.bags, 'train_frames': len(self.train_set),
                'val_bags': self.val_set.bags if self.val_set is not None else [],
                'resumed_from': str(resume) if resume is not None else None,
-               'initialised_from': str(self._init) if self._init is not None else None,
+               'initialised_from': str(init) if init is not None else None,
                'start_step': self.step, 'argv': sys.argv}
         name = 'run.json' if resume is None else f'run_resume_{self.step:07d}.json'
         (self.out / name).write_text(json.dumps(run, indent=2))
