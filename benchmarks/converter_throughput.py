@@ -30,12 +30,12 @@ os.environ.setdefault('OMP_NUM_THREADS', '1')
 import cv2  # noqa: E402
 
 from insmapper_ros.bags import read_frames  # noqa: E402
-from insmapper_ros.data.convert_nuscenes import convert_scene  # noqa: E402
+from insmapper_ros.convert.convert_nuscenes import convert_scene  # noqa: E402
+from insmapper_ros.data.builtin_rigs import nuscenes_rig  # noqa: E402
 from insmapper_ros.data.nuscenes_source import open_nuscenes  # noqa: E402
 from insmapper_ros.data.nuscenes_writer import write_nuscenes  # noqa: E402
-from insmapper_ros.data.procedural import generate_world  # noqa: E402
-from insmapper_ros.data.renderer import Renderer  # noqa: E402
-from insmapper_ros.data.rigs import nuscenes_rig  # noqa: E402
+from insmapper_ros.render.renderer import Renderer  # noqa: E402
+from insmapper_ros.worlds.procedural import generate_world  # noqa: E402
 
 
 def main() -> None:
@@ -89,7 +89,7 @@ def main() -> None:
               f'{len(frames) / read_s:.1f} frames/s (JPEGs not decoded)')
         print(f'decode all images: {decode_s:.2f} s: {len(frames) / decode_s:.1f} frames/s')
         if args.av2 is not None:
-            from insmapper_ros.data.convert_av2 import convert_av2_log
+            from insmapper_ros.convert.convert_av2 import convert_av2_log
 
             summary = convert_av2_log(args.av2, root / 'av2', render=True, scale=args.av2_scale,
                                       max_samples=args.samples)

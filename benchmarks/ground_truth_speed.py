@@ -22,10 +22,10 @@ from pathlib import Path
 for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ.setdefault(_var, '1')
 
+from insmapper_ros.data.builtin_rigs import nuscenes_rig  # noqa: E402
 from insmapper_ros.data.ground_truth import GroundTruthBuilder  # noqa: E402
-from insmapper_ros.data.procedural import generate_world  # noqa: E402
-from insmapper_ros.data.rigs import nuscenes_rig  # noqa: E402
 from insmapper_ros.map_element import CLASS_NAMES  # noqa: E402
+from insmapper_ros.worlds.procedural import generate_world  # noqa: E402
 
 
 def measure(worlds) -> tuple[float, int, collections.Counter]:

@@ -27,9 +27,9 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from insmapper_ros.data.procedural import generate_world  # noqa: E402
-from insmapper_ros.data.renderer import Renderer  # noqa: E402
-from insmapper_ros.data.rigs import nuscenes_rig  # noqa: E402
+from insmapper_ros.data.builtin_rigs import nuscenes_rig  # noqa: E402
+from insmapper_ros.render.renderer import Renderer  # noqa: E402
+from insmapper_ros.worlds.procedural import generate_world  # noqa: E402
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         bags = expand_bags(args.bags) if args.bags else None
         if bags is None:
-            from insmapper_ros.data.make_worlds import main as make_worlds
+            from insmapper_ros.convert.make_worlds import main as make_worlds
 
             make_worlds(['--seeds', '0:2', '--poses', '4', '--out', f'{tmp}/worlds', '--quiet',
                          '--width', str(args.width), '--height', str(args.height)])

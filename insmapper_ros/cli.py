@@ -18,10 +18,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'record': ('insmapper_ros.node.record', "record the node's outputs to an MCAP bag"),
     'eval': ('insmapper_ros.evaluation.cli', 'Chamfer AP / mAP / TOPO of predictions vs GT'),
     'train': ('insmapper_ros.training.cli', 'train a model on bags'),
-    'convert-nuscenes': ('insmapper_ros.data.convert_nuscenes', 'nuScenes dataroot -> MCAP bag'),
-    'convert-av2': ('insmapper_ros.data.convert_av2', 'Argoverse 2 log -> MCAP bag'),
-    'make-sample': ('insmapper_ros.data.make_sample', 'regenerate the sample bag in bags/'),
-    'make-worlds': ('insmapper_ros.data.make_worlds', 'render procedural worlds to bags'),
+    'convert-nuscenes': ('insmapper_ros.convert.convert_nuscenes',
+                         'nuScenes dataroot -> MCAP bag'),
+    'convert-av2': ('insmapper_ros.convert.convert_av2', 'Argoverse 2 log -> MCAP bag'),
+    'make-sample': ('insmapper_ros.convert.make_sample', 'regenerate the sample bag in bags/'),
+    'make-worlds': ('insmapper_ros.convert.make_worlds', 'render procedural worlds to bags'),
 }
 
 

@@ -1,6 +1,6 @@
 """Camera rigs: per camera intrinsics, image size and ``base_link <- optical`` extrinsics.
 
-The built-in rigs (nuScenes, Argoverse 2 ring) live in :mod:`insmapper_ros.data.rigs`.
+The built-in rigs (nuScenes, Argoverse 2 ring) live in :mod:`insmapper_ros.data.builtin_rigs`.
 """
 
 from __future__ import annotations

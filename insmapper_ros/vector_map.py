@@ -2,7 +2,7 @@
 
 Every map source (nuScenes map expansion, Argoverse 2 JSON, procedural worlds) is turned into a
 :class:`VectorMap`; ground truth (:mod:`insmapper_ros.data.ground_truth`) and the renderer
-(:mod:`insmapper_ros.data.renderer`) read only this. Coordinates are metres in the map's global
+(:mod:`insmapper_ros.render.renderer`) read only this. Coordinates are metres in the map's global
 frame (``map`` in ROS terms), x, y on the ground plane.
 """
 

@@ -1,4 +1,8 @@
-"""The ROS-free core (everything in insmapper_ros but insmapper_ros.node) imports without rclpy."""
+"""The ROS-free core imports without rclpy.
+
+The core is everything in insmapper_ros but insmapper_ros.node, and msg_conversions (which
+builds messages for rclpy or rosbags, whichever is asked for).
+"""
 
 import subprocess
 import sys
@@ -26,8 +30,11 @@ SCRIPT = textwrap.dedent('''
     except ImportError:
         pass
     import insmapper_ros
+    import msg_conversions
     names = []
-    for info in pkgutil.walk_packages(insmapper_ros.__path__, 'insmapper_ros.'):
+    walk = [*pkgutil.walk_packages(insmapper_ros.__path__, 'insmapper_ros.'),
+            *pkgutil.walk_packages(msg_conversions.__path__, 'msg_conversions.')]
+    for info in walk:
         if info.name == 'insmapper_ros.node' or info.name.startswith('insmapper_ros.node.'):
             continue
         importlib.import_module(info.name)

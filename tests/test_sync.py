@@ -5,8 +5,8 @@ import random
 import pytest
 
 from insmapper_ros.errors import ConfigError
+from insmapper_ros.online.sync import SyncConfig, Synchronizer
 from insmapper_ros.rig import NUSCENES_CAMERAS
-from insmapper_ros.sync import SyncConfig, Synchronizer
 
 MS = 1_000_000
 PERIOD_NS = round(1e9 / 12)
@@ -228,10 +228,3 @@ def test_unknown_camera_and_bad_config():
     with pytest.raises(ConfigError, match='queue_size'):
         SyncConfig(cameras=('a',), queue_size=0)
 
-
-def test_sync_imports_without_rclpy():
-    import subprocess
-    import sys
-    code = ('import sys; import insmapper_ros.sync, insmapper_ros.stats; '
-            'assert "rclpy" not in sys.modules')
-    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)

@@ -1,1 +1,5 @@
-"""Data: map sources, ground truth, worlds, rendering and dataset-to-bag converters (ROS-free)."""
+"""Map data (ROS-free).
+
+Dataset sources (nuScenes, Argoverse 2), ground truth cut from maps, lane graphs, the built-in
+rigs and the nuScenes writers.
+"""

@@ -35,14 +35,14 @@ import numpy as np
 import pyarrow.feather as feather
 import pyarrow.parquet as parquet
 
+from insmapper_ros.data.builtin_rigs import AV2_RING_CAMERAS, av2_ring_rig
 from insmapper_ros.data.lane_graph import touching_chains
-from insmapper_ros.data.polyline import drop_repeated_points, resample_polyline
-from insmapper_ros.data.rigs import AV2_RING_CAMERAS, av2_ring_rig
-from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import CalibrationError, DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
+from insmapper_ros.polyline import drop_repeated_points, resample_polyline
 from insmapper_ros.rig import CameraModel, Rig
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
+from insmapper_ros.world import EgoPose, World
 
 AV2_DEFAULT_CALIBRATION_LOG = '7fab2350-7eaf-3b7e-a39d-6937a4c1bede'
 _CENTER_SPACING_M = 1.0

@@ -37,10 +37,10 @@ from shapely.geometry import LineString, MultiLineString, Polygon, box
 from shapely.geometry.base import BaseGeometry
 
 from insmapper_ros.data.lane_graph import split_lane_graph
-from insmapper_ros.data.polyline import is_closed, polyline_length, resample_polyline
 from insmapper_ros.errors import DataError
 from insmapper_ros.geometry import DEFAULT_RANGE, BevRange
 from insmapper_ros.map_element import Category, MapElement
+from insmapper_ros.polyline import is_closed, polyline_length, resample_polyline
 from insmapper_ros.vector_map import VectorMap
 
 CROSSING_MARGIN_M = 0.2

@@ -13,7 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from insmapper_ros.data.polyline import drop_repeated_points
+from insmapper_ros.polyline import drop_repeated_points
 from insmapper_ros.vector_map import Lane
 
 _JOIN_TOL_M = 1e-6

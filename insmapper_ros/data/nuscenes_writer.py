@@ -37,10 +37,10 @@ import cv2
 import numpy as np
 
 from insmapper_ros.data.nuscenes_map_writer import make_token, write_map_expansion
-from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.errors import ConfigError, DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation, rotation_to_quaternion
 from insmapper_ros.rig import CameraModel
+from insmapper_ros.world import EgoPose, World
 
 # Camera firing offsets after the LIDAR_TOP keyframe time, microseconds (spec/ROS.md section 3).
 CAMERA_OFFSETS_US: dict[str, int] = {

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from insmapper_ros.stats import LatencySummary
+from insmapper_ros.online.stats import LatencySummary
 from msg_conversions.time import make_header
 
 OK, WARN, ERROR = 0, 1, 2

@@ -1,10 +1,10 @@
 """``insmapper_node``: surround images in, vectorized map out (spec/ROS.md sections 2-3).
 
-The node is wiring plus short callbacks over ROS-free parts: :class:`~insmapper_ros.sync.
+The node is wiring plus short callbacks over ROS-free parts: :class:`~insmapper_ros.online.sync.
 Synchronizer` forms camera sets in the image callbacks, a
-:class:`~insmapper_ros.node.worker.LatestWinsWorker` runs decoding and inference on its own
+:class:`~insmapper_ros.online.worker.LatestWinsWorker` runs decoding and inference on its own
 thread (a newer set replaces a waiting one; drops counted), and
-:class:`~insmapper_ros.node.frame.FrameAssembler` names every camera whose input is unusable,
+:class:`~insmapper_ros.online.frame.FrameAssembler` names every camera whose input is unusable,
 so bad input skips a set and never stops the node.
 
 Outputs carry ``header.stamp`` = the set stamp (the reference camera's stamp) and ``frame_id``
@@ -38,12 +38,12 @@ from insmapper_ros.errors import CalibrationError, ConfigError
 from insmapper_ros.node.calibration import load_extrinsics_file
 from insmapper_ros.node.diagnostics import HealthSnapshot, build_entries, entries_to_msg
 from insmapper_ros.node.errors import NodeStartError
-from insmapper_ros.node.frame import FrameAssembler, FrameFaults, FrameInputs
 from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
 from insmapper_ros.node.params import PARAMETERS, NodeParams, validate
-from insmapper_ros.node.worker import LatestWinsWorker
-from insmapper_ros.stats import Counters, LatencyStats, RateMeter
-from insmapper_ros.sync import SyncConfig, SyncedSet, Synchronizer
+from insmapper_ros.online.frame import FrameAssembler, FrameFaults, FrameInputs
+from insmapper_ros.online.stats import Counters, LatencyStats, RateMeter
+from insmapper_ros.online.sync import SyncConfig, SyncedSet, Synchronizer
+from insmapper_ros.online.worker import LatestWinsWorker
 from insmapper_ros.topics import TF_STATIC_TOPIC, optical_frame
 from msg_conversions.errors import ConversionError
 from msg_conversions.map_elements import elements_to_markers, elements_to_msg

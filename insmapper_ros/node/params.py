@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from insmapper_ros.errors import ConfigError
+from insmapper_ros.online.sync import DEFAULT_SLOP_S
 from insmapper_ros.rig import NUSCENES_CAMERAS
-from insmapper_ros.sync import DEFAULT_SLOP_S
 
 TRANSPORTS = ('compressed', 'raw')
 CALIBRATION_SOURCES = ('tf', 'file')

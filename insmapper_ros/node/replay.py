@@ -4,7 +4,7 @@ The player publishes each message's recorded CDR bytes unchanged (no decode / re
 the QoS the bag recorded for its topic (so ``/tf_static`` is reliable + transient local), and
 ``/clock`` with the log time before each message, paced by log time divided by ``--rate``.
 
-``--lockstep`` runs the node's synchroniser (:class:`~insmapper_ros.sync.Synchronizer`, same
+``--lockstep`` runs the node's synchroniser (:class:`~insmapper_ros.online.sync.Synchronizer`, same
 cameras and slop) over the image stamps it publishes; after the message that completes a set it
 waits until the node's ``~/map_elements`` output with that set's stamp arrives, so the node
 never drops a set and evaluation is deterministic. Before the first message it publishes
@@ -35,8 +35,8 @@ from insmapper_ros import topics as names
 from insmapper_ros.bags import bag_topics, iter_serialized
 from insmapper_ros.errors import DataError
 from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
+from insmapper_ros.online.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
 from insmapper_ros.rig import NUSCENES_CAMERAS
-from insmapper_ros.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.types import rclpy_types, rosbags_types
 

@@ -161,7 +161,7 @@ def test_poses_rig_and_errors(tmp_path):
 
 
 def test_sample_poses_picks_the_nearest_at_each_interval():
-    from insmapper_ros.data.world import EgoPose
+    from insmapper_ros.world import EgoPose
 
     stamps = [0, 90_000_000, 210_000_000, 480_000_000, 520_000_000, 1_010_000_000]
     poses = [EgoPose(stamp_ns=s, map_from_base=np.eye(4)) for s in stamps]

@@ -16,8 +16,8 @@ from insmapper_ros.bags import (
     read_ground_truth,
     read_rig,
 )
-from insmapper_ros.data.bag_layout import SceneBagWriter
-from insmapper_ros.data.rigs import nuscenes_rig
+from insmapper_ros.bags.layout import SceneBagWriter
+from insmapper_ros.data.builtin_rigs import nuscenes_rig
 from insmapper_ros.errors import CalibrationError, ConfigError, DataError
 from insmapper_ros.geometry import make_transform
 from insmapper_ros.map_element import Category, MapElement

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from insmapper_ros.bags import BagWriter, bag_topics, iter_messages, read_rig
-from insmapper_ros.data.bag_layout import SceneBagWriter, image_format, jpeg_problem
-from insmapper_ros.data.rigs import nuscenes_rig
-from insmapper_ros.data.scene_bag import SceneImage, SceneSample, write_scene_bag
+from insmapper_ros.bags.layout import SceneBagWriter, image_format, jpeg_problem
+from insmapper_ros.convert.scene_bag import SceneImage, SceneSample, write_scene_bag
+from insmapper_ros.data.builtin_rigs import nuscenes_rig
 from insmapper_ros.errors import DataError
 from insmapper_ros.geometry import make_transform
 from insmapper_ros.map_element import Category, MapElement

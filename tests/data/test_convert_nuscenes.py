@@ -11,7 +11,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from tiny_nuscenes import write_tiny_dataset
 
 from insmapper_ros.bags import bag_topics, iter_messages, read_frames, read_ground_truth, read_rig
-from insmapper_ros.data.convert_nuscenes import main
+from insmapper_ros.convert.convert_nuscenes import main
 from insmapper_ros.data.ground_truth import GroundTruthBuilder
 from insmapper_ros.data.nuscenes_source import (
     find_scene,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from insmapper_ros.data.ground_plane import GroundPlane, fit_ground_plane, intersect_plane
+from insmapper_ros.render.ground_plane import GroundPlane, fit_ground_plane, intersect_plane
 
 
 def rays_ahead():

@@ -12,10 +12,10 @@ from insmapper_ros.data.ground_truth import (
     planar_base_from_map,
 )
 from insmapper_ros.data.lane_graph import merge_touching, split_lane_graph
-from insmapper_ros.data.polyline import resample_polyline
 from insmapper_ros.errors import DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
 from insmapper_ros.map_element import Category, MapElement
+from insmapper_ros.polyline import resample_polyline
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
 

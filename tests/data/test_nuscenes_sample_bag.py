@@ -6,7 +6,7 @@ import pytest
 from rosbags.interfaces import QosDurability, QosReliability
 
 from insmapper_ros.bags import bag_topics, read_frames, read_rig
-from insmapper_ros.data.make_sample import SAMPLE_BAG_NAME, make_sample
+from insmapper_ros.convert.make_sample import SAMPLE_BAG_NAME, make_sample
 from insmapper_ros.rig import NUSCENES_CAMERAS
 
 SAMPLE_BAG = Path(__file__).resolve().parents[2] / 'bags' / SAMPLE_BAG_NAME

@@ -12,6 +12,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 from tiny_nuscenes import START_NS, noise_render, tiny_world, write_tiny_dataset
 
+from insmapper_ros.data.builtin_rigs import nuscenes_rig
 from insmapper_ros.data.ground_truth import build_ground_truth
 from insmapper_ros.data.nuscenes_map_writer import lane_arcline_paths
 from insmapper_ros.data.nuscenes_source import load_nuscenes_map, pose_matrix
@@ -20,12 +21,11 @@ from insmapper_ros.data.nuscenes_writer import (
     interpolate_pose,
     write_nuscenes,
 )
-from insmapper_ros.data.polyline import resample_polyline
-from insmapper_ros.data.procedural import generate_world
-from insmapper_ros.data.rigs import nuscenes_rig
-from insmapper_ros.data.world import EgoPose
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.geometry import make_transform, rotation_to_quaternion
+from insmapper_ros.polyline import resample_polyline
+from insmapper_ros.world import EgoPose
+from insmapper_ros.worlds.procedural import generate_world
 
 
 @pytest.fixture(scope='module')

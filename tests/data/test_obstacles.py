@@ -4,11 +4,11 @@ import numpy as np
 import shapely
 import shapely.ops
 
-from insmapper_ros.data.appearance import sample_scene_appearance
-from insmapper_ros.data.obstacles import Box, _footprint, draw_boxes, place_boxes
-from insmapper_ros.data.renderer import Renderer
-from insmapper_ros.data.texture import rasterise_ground
 from insmapper_ros.geometry import make_transform
+from insmapper_ros.render.appearance import sample_scene_appearance
+from insmapper_ros.render.obstacles import Box, _footprint, draw_boxes, place_boxes
+from insmapper_ros.render.renderer import Renderer
+from insmapper_ros.render.texture import rasterise_ground
 from insmapper_ros.rig import CameraModel, Rig
 from insmapper_ros.vector_map import VectorMap
 

@@ -7,19 +7,19 @@ import pytest
 from shapely import ops
 from shapely.geometry import Point, Polygon
 
+from insmapper_ros.data.builtin_rigs import nuscenes_rig
 from insmapper_ros.data.ground_truth import GroundTruthBuilder
 from insmapper_ros.data.lane_graph import split_lane_graph
-from insmapper_ros.data.procedural import (
+from insmapper_ros.errors import ConfigError
+from insmapper_ros.map_element import Category
+from insmapper_ros.worlds.procedural import (
     BASE_STAMP_NS,
     KINDS,
     SEED_STAMP_STEP_NS,
     generate_world,
 )
-from insmapper_ros.data.procedural_junction import _turn_pairs
-from insmapper_ros.data.procedural_road import Road, RoadSpec, sample_spec
-from insmapper_ros.data.rigs import nuscenes_rig
-from insmapper_ros.errors import ConfigError
-from insmapper_ros.map_element import Category
+from insmapper_ros.worlds.procedural_junction import _turn_pairs
+from insmapper_ros.worlds.procedural_road import Road, RoadSpec, sample_spec
 
 RIG = nuscenes_rig(160, 90)
 

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from insmapper_ros.data.av2 import load_av2_log
-from insmapper_ros.data.procedural import generate_world
-from insmapper_ros.data.renderer import Renderer
-from insmapper_ros.data.rigs import av2_ring_rig, nuscenes_rig
-from insmapper_ros.data.world import EgoPose, World
+from insmapper_ros.data.builtin_rigs import av2_ring_rig, nuscenes_rig
 from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.geometry import invert_transform, make_transform, transform_points
+from insmapper_ros.render.renderer import Renderer
 from insmapper_ros.rig import CameraModel, Rig
 from insmapper_ros.vector_map import PaintedLine, VectorMap
+from insmapper_ros.world import EgoPose, World
+from insmapper_ros.worlds.procedural import generate_world
 
 # base_link <- optical for a camera looking along base +x: optical z = x, x = -y, y = -z.
 OPTICAL_IN_BASE = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

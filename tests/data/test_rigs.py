@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from insmapper_ros.data.rigs import (
+from insmapper_ros.data.builtin_rigs import (
     AV2_RING_CAMERAS,
     av2_ring_rig,
     nuscenes_rig,

@@ -5,16 +5,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from insmapper_ros.data.appearance import sample_scene_appearance
-from insmapper_ros.data.noise import world_noise
-from insmapper_ros.data.paint import (
+from insmapper_ros.render.appearance import sample_scene_appearance
+from insmapper_ros.render.noise import world_noise
+from insmapper_ros.render.paint import (
     arc_length,
     crossing_axis,
     dash_pattern,
     dash_segments,
     offset_polyline,
 )
-from insmapper_ros.data.texture import rasterise_ground
+from insmapper_ros.render.texture import rasterise_ground
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
 ASPHALT, KERB, SIDEWALK, VERGE = (80.0,) * 3, (190.0,) * 3, (150.0,) * 3, (70.0, 100.0, 50.0)

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from insmapper_ros.data.builtin_rigs import nuscenes_rig
 from insmapper_ros.data.nuscenes_writer import write_nuscenes
-from insmapper_ros.data.rigs import nuscenes_rig
-from insmapper_ros.data.world import EgoPose, World
 from insmapper_ros.geometry import make_transform
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
+from insmapper_ros.world import EgoPose, World
 
 START_NS = 1_533_151_603_547_590_000  # a nuScenes-like epoch stamp, whole microseconds
 

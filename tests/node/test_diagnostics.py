@@ -7,7 +7,7 @@ from insmapper_ros.node.diagnostics import (
     silent_cameras,
     values_of,
 )
-from insmapper_ros.stats import LatencySummary
+from insmapper_ros.online.stats import LatencySummary
 from msg_conversions.types import rosbags_types
 
 CAMS = ('cam_front', 'cam_back')

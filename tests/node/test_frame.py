@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from insmapper_ros.errors import CalibrationError
-from insmapper_ros.node.frame import FrameAssembler, FrameFaults
-from insmapper_ros.sync import SyncedSet
+from insmapper_ros.online.frame import FrameAssembler, FrameFaults
+from insmapper_ros.online.sync import SyncedSet
 from msg_conversions.camera_info import intrinsics_to_camera_info_msg
 from msg_conversions.image import (
     encoded_to_compressed_msg,
@@ -128,7 +128,7 @@ def test_image_size_disagreeing_with_camera_info(types):
 
 
 def test_prefetched_images_are_decoded_once(types, monkeypatch):
-    import insmapper_ros.node.frame as frame_module
+    import insmapper_ros.online.frame as frame_module
     calls = []
     real = frame_module.image_msg_to_rgb
 

@@ -79,10 +79,12 @@ def test_file_calibration_needs_a_file():
         NodeParams.from_values({'calibration.source': 'file'})
 
 
-def test_ros_free_node_parts_import_without_rclpy():
+def test_ros_free_node_adapters_import_without_rclpy():
+    # The node's parameter, diagnostics, calibration and loader tables are ROS-free; the live
+    # pipeline (insmapper_ros.online) is covered by tests/test_core_without_rclpy.py.
     import subprocess
     import sys
-    modules = ['params', 'worker', 'frame', 'diagnostics', 'calibration', 'model_loader']
+    modules = ['params', 'diagnostics', 'calibration', 'model_loader']
     code = ('import sys; ' + '; '.join(f'import insmapper_ros.node.{m}' for m in modules)
             + '; assert "rclpy" not in sys.modules, "rclpy imported"')
     subprocess.run([sys.executable, '-c', code], check=True, timeout=120)

@@ -4,7 +4,7 @@ import threading
 import pytest
 
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.stats import Counters, LatencyStats, RateMeter
+from insmapper_ros.online.stats import Counters, LatencyStats, RateMeter
 
 S = 1_000_000_000
 

@@ -1,7 +1,7 @@
 import threading
 import time
 
-from insmapper_ros.node.worker import LatestWinsWorker
+from insmapper_ros.online.worker import LatestWinsWorker
 
 
 def test_worker_processes_items_in_order_when_not_overloaded():

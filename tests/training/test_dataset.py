@@ -5,7 +5,7 @@ from training_helpers import TINY_HEIGHT, TINY_WIDTH, make_bags, tiny_model_conf
 
 import msg_conversions.image as image_module
 from insmapper_ros.bags import read_frames, read_rig
-from insmapper_ros.data.make_worlds import parse_seeds
+from insmapper_ros.convert.make_worlds import parse_seeds
 from insmapper_ros.errors import ConfigError, DataError
 from insmapper_ros.model.config import InputConfig
 from insmapper_ros.model.preprocess import preprocess_frame

@@ -40,7 +40,7 @@ def tiny_train_config(**changes) -> TrainConfig:
 
 def make_bags(root: Path, seeds: str = '0:1', poses: int = 3) -> list[Path]:
     """Render procedural worlds into ``root`` (skipped when already there); their bag paths."""
-    from insmapper_ros.data.make_worlds import main as make_worlds
+    from insmapper_ros.convert.make_worlds import main as make_worlds
 
     if not root.exists():
         code = make_worlds(['--seeds', seeds, '--poses', str(poses), '--out', str(root),

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from insmapper_ros.data.appearance import SceneAppearance
-from insmapper_ros.data.noise import grain_tile, world_noise
-from insmapper_ros.data.paint import (
+from insmapper_ros.render.appearance import SceneAppearance
+from insmapper_ros.render.noise import grain_tile, world_noise
+from insmapper_ros.render.paint import (
     clean_polyline,
     crossing_axis,
     dash_pattern,

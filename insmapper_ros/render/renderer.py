@@ -1,9 +1,9 @@
 """Synthetic surround-camera frames from a vector map: inverse perspective rendering.
 
 For each frame the local map is rasterised top-down into a ground texture
-(:mod:`insmapper_ros.data.texture`); every camera pixel's ray is intersected with the ground and
+(:mod:`insmapper_ros.render.texture`); every camera pixel's ray is intersected with the ground and
 the texture is sampled there; rays that miss the ground see a sky gradient with a distant skyline.
-Photometric randomisation (:mod:`insmapper_ros.data.appearance`) varies per frame.
+Photometric randomisation (:mod:`insmapper_ros.render.appearance`) varies per frame.
 
 Method:
     The ground is a plane per camera, so the image -> ground mapping is a homography and the
@@ -35,21 +35,27 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from insmapper_ros.data.appearance import (
+from insmapper_ros.errors import CalibrationError, ConfigError, InputError
+from insmapper_ros.render.appearance import (
     FrameLighting,
     SceneAppearance,
     sample_frame_lighting,
     sample_scene_appearance,
 )
-from insmapper_ros.data.camera_rays import ANISOTROPY, CameraRays, camera_rays
-from insmapper_ros.data.ground_plane import FLAT_GROUND, GroundHeight, fit_ground_plane
-from insmapper_ros.data.obstacles import Box, draw_boxes, place_boxes
-from insmapper_ros.data.sky import CLOUD_RES_M, Skyline, cloud_shadows, render_sky, sample_skyline
-from insmapper_ros.data.texture import GroundTexture, rasterise_ground
-from insmapper_ros.data.world import World
-from insmapper_ros.errors import CalibrationError, ConfigError, InputError
+from insmapper_ros.render.camera_rays import ANISOTROPY, CameraRays, camera_rays
+from insmapper_ros.render.ground_plane import FLAT_GROUND, GroundHeight, fit_ground_plane
+from insmapper_ros.render.obstacles import Box, draw_boxes, place_boxes
+from insmapper_ros.render.sky import (
+    CLOUD_RES_M,
+    Skyline,
+    cloud_shadows,
+    render_sky,
+    sample_skyline,
+)
+from insmapper_ros.render.texture import GroundTexture, rasterise_ground
 from insmapper_ros.rig import CameraModel, Rig
 from insmapper_ros.vector_map import VectorMap
+from insmapper_ros.world import World
 
 _PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground plane
 _REUSE_MARGIN_M = 4.0  # how far the ego may move before the ground texture is redrawn

@@ -2,7 +2,7 @@
 
 A source (nuScenes, Argoverse 2, rendered) gives :class:`SceneSample` (sample time, ego pose)
 and :class:`SceneImage` (camera, stamp, ego pose, a reader for the encoded bytes) lists; this
-module writes them in the layout of :mod:`insmapper_ros.data.bag_layout`: ``/tf_static`` once
+module writes them in the layout of :mod:`insmapper_ros.bags.layout`: ``/tf_static`` once
 at the first stamp, then events in time order (at equal stamps a sample before its images).
 Unreadable or corrupt images are reported and counted, or fatal with ``strict``.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from insmapper_ros.bags import BagWriter
-from insmapper_ros.data.bag_layout import SceneBagWriter, image_format, jpeg_problem
+from insmapper_ros.bags.layout import SceneBagWriter, image_format, jpeg_problem
 from insmapper_ros.errors import DataError
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.rig import CameraModel, Rig

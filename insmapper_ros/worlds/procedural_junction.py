@@ -1,6 +1,6 @@
 """Procedural junctions: the paved core and the turning connectors between road arms.
 
-Used by :mod:`insmapper_ros.data.procedural`. An :class:`Arm` is one road end at a junction;
+Used by :mod:`insmapper_ros.worlds.procedural`. An :class:`Arm` is one road end at a junction;
 a road between two junctions is an arm of both (``at_start`` True at its s = 0 end, False at
 its s = length end). Frame: the layout's local frame, metres; traffic drives on the right.
 """
@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from insmapper_ros.data.polyline import resample_by_spacing
-from insmapper_ros.data.procedural_road import LANE_POINT_SPACING_M, Road, RoadSpec
+from insmapper_ros.polyline import resample_by_spacing
 from insmapper_ros.vector_map import Lane
+from insmapper_ros.worlds.procedural_road import LANE_POINT_SPACING_M, Road, RoadSpec
 
 
 @dataclass(frozen=True)

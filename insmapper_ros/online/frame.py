@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from insmapper_ros.errors import CalibrationError
+from insmapper_ros.online.sync import SyncedSet
 from insmapper_ros.rig import CameraModel
-from insmapper_ros.sync import SyncedSet
 from msg_conversions.camera_info import Intrinsics, camera_info_to_intrinsics
 from msg_conversions.errors import ConversionError
 from msg_conversions.image import image_msg_to_rgb

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from insmapper_ros.data.noise import cell_values
-from insmapper_ros.data.texture import GroundTexture
+from insmapper_ros.render.noise import cell_values
+from insmapper_ros.render.texture import GroundTexture
 
 _CELL_M = 8.0  # one candidate object per cell of this size
 _NEAR_M = 0.1  # near clipping plane, metres in front of the camera

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from insmapper_ros.data.appearance import FrameLighting, SceneAppearance
-from insmapper_ros.data.noise import world_noise
-from insmapper_ros.data.texture import GroundTexture
+from insmapper_ros.render.appearance import FrameLighting, SceneAppearance
+from insmapper_ros.render.noise import world_noise
+from insmapper_ros.render.texture import GroundTexture
 
 CLOUD_RES_M = 1.0  # grid of the per-frame cloud-shadow map, metres
 _CLOUD_CELL_M = 25.0  # size of cloud shadows, metres

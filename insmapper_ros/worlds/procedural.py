@@ -33,19 +33,19 @@ import dataclasses
 
 import numpy as np
 
-from insmapper_ros.data.polyline import resample_by_spacing
-from insmapper_ros.data.procedural_junction import (
+from insmapper_ros.errors import ConfigError
+from insmapper_ros.geometry import make_transform
+from insmapper_ros.polyline import resample_by_spacing
+from insmapper_ros.rig import Rig
+from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
+from insmapper_ros.world import EgoPose, World
+from insmapper_ros.worlds.procedural_junction import (
     Arm,
     connect_junction,
     core_radius,
     junction_core,
 )
-from insmapper_ros.data.procedural_road import Road, reference_curve, sample_spec, segment_breaks
-from insmapper_ros.data.world import EgoPose, World
-from insmapper_ros.errors import ConfigError
-from insmapper_ros.geometry import make_transform
-from insmapper_ros.rig import Rig
-from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
+from insmapper_ros.worlds.procedural_road import Road, reference_curve, sample_spec, segment_breaks
 
 KINDS: tuple[str, ...] = ('straight', 'curved', 'junction4', 'junction3', 'corridor')
 KIND_WEIGHTS: tuple[float, ...] = (0.1, 0.2, 0.25, 0.2, 0.25)

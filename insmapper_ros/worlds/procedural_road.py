@@ -1,6 +1,6 @@
 """One procedural road: a reference curve with lanes, markings, kerbs and crossings.
 
-Used by :mod:`insmapper_ros.data.procedural`. Frame: a local map frame, metres. Traffic drives
+Used by :mod:`insmapper_ros.worlds.procedural`. Frame: a local map frame, metres. Traffic drives
 on the right: ``n_forward`` lanes lie to the right of the reference curve and run along it,
 ``n_backward`` lanes lie to its left and run against it. Offsets are positive to the left.
 """
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from insmapper_ros.data.polyline import resample_by_spacing
+from insmapper_ros.polyline import resample_by_spacing
 from insmapper_ros.vector_map import Lane, PaintedLine
 
 REF_SPACING_M = 0.5

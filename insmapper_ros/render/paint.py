@@ -1,6 +1,6 @@
 """Road-marking geometry: dash patterns, parallel strokes and crossing stripes, in metres.
 
-Pure polyline maths on (N, 2) arrays in any metric frame; :mod:`insmapper_ros.data.texture`
+Pure polyline maths on (N, 2) arrays in any metric frame; :mod:`insmapper_ros.render.texture`
 rasterises the result. Dash patterns are derived from the line's own geometry and a scene seed,
 so the dashes of one line stay put from frame to frame of a drive, as painted dashes do.
 

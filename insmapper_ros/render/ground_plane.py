@@ -1,7 +1,7 @@
 """The ground a camera sees, as a plane: flat ``z = 0`` or fitted to a ground height function.
 
 A plane keeps the image -> ground mapping a homography (one ``cv2.warpPerspective`` per texture
-level in :mod:`insmapper_ros.data.renderer`). With a height function the plane is a per-camera
+level in :mod:`insmapper_ros.render.renderer`). With a height function the plane is a per-camera
 least-squares fit over the ground its rays hit: slopes are kept, curvature within one camera's
 view is not.
 """

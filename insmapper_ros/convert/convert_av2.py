@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from insmapper_ros.data.scene_bag import (
+from insmapper_ros.convert.scene_bag import (
     SceneImage,
     SceneSample,
     SceneSummary,
@@ -120,7 +120,7 @@ def _image_events(log_dir: Path, rig: Rig, poses, interval_s: float, max_offset_
 
 def scaled_rig(rig: Rig, scale: float) -> Rig:
     """The rig with image sizes and intrinsics scaled by ``scale`` (same field of view)."""
-    from insmapper_ros.data.rigs import scaled_intrinsics
+    from insmapper_ros.data.builtin_rigs import scaled_intrinsics
 
     cams = []
     for c in rig.cameras:
@@ -134,7 +134,7 @@ def scaled_rig(rig: Rig, scale: float) -> Rig:
 def _render_events(world, rig: Rig, max_samples: int | None, quality: int,
                    seed: int) -> tuple[list[SceneSample], list[SceneImage]]:
     """Samples at the world's poses and one rendered image per camera at each."""
-    from insmapper_ros.data.renderer import Renderer
+    from insmapper_ros.render.renderer import Renderer
     from msg_conversions.image import encode_rgb
 
     renderer = Renderer(rig)

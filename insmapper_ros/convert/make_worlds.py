@@ -1,7 +1,7 @@
 """``insmapper make-worlds``: render procedural (or Argoverse 2) worlds straight to bags.
 
 Each world becomes one bag directory in the converted-scene layout
-(:mod:`insmapper_ros.data.bag_layout`): for every keyframe pose of the world, ``/tf``
+(:mod:`insmapper_ros.bags.layout`): for every keyframe pose of the world, ``/tf``
 ``map -> base_link``, one JPEG and one camera_info per camera of the nuScenes rig (all stamped
 with the pose's time, so a frame is perfectly synchronised) and the ground truth
 (``/ground_truth/map_elements``, un-resampled polylines as the nuScenes converter writes them).
@@ -72,7 +72,7 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
     """Render every pose of ``world`` through its rig and write one bag.
 
     Args:
-        world: a :class:`~insmapper_ros.data.world.World`; its rig is the rendered rig.
+        world: a :class:`~insmapper_ros.world.World`; its rig is the rendered rig.
         out_bag: bag directory to create.
         seed: render (scene material) seed.
         jpeg_quality: JPEG quality 1-100.
@@ -86,9 +86,9 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
         DataError: when the bag exists and ``overwrite`` is False.
     """
     from insmapper_ros.bags import BagWriter
-    from insmapper_ros.data.bag_layout import SceneBagWriter
+    from insmapper_ros.bags.layout import SceneBagWriter
     from insmapper_ros.data.ground_truth import GroundTruthBuilder
-    from insmapper_ros.data.renderer import Renderer
+    from insmapper_ros.render.renderer import Renderer
     from msg_conversions.image import encode_rgb
 
     renderer = Renderer(world.rig)
@@ -121,8 +121,8 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
 
 def _procedural_job(args: tuple) -> tuple[str, int, float]:
     seed, out, poses, interval_s, width, height, quality, overwrite = args
-    from insmapper_ros.data.procedural import generate_world
-    from insmapper_ros.data.rigs import nuscenes_rig
+    from insmapper_ros.data.builtin_rigs import nuscenes_rig
+    from insmapper_ros.worlds.procedural import generate_world
 
     start = time.perf_counter()
     world = generate_world(seed, nuscenes_rig(width, height), num_poses=poses,
@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _make_av2(args: argparse.Namespace) -> int:
     from insmapper_ros.data.av2 import load_av2_log
-    from insmapper_ros.data.rigs import nuscenes_rig
+    from insmapper_ros.data.builtin_rigs import nuscenes_rig
 
     world = load_av2_log(args.av2_log, sample_interval_s=args.interval_s)
     world = dataclasses.replace(world, rig=nuscenes_rig(args.width, args.height),

@@ -22,6 +22,14 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from insmapper_ros.convert.scene_bag import (
+    SceneImage,
+    SceneSample,
+    SceneSummary,
+    file_reader,
+    print_summary,
+    write_scene_bag,
+)
 from insmapper_ros.data.nuscenes_source import (
     CameraImage,
     find_scene,
@@ -30,14 +38,6 @@ from insmapper_ros.data.nuscenes_source import (
     load_nuscenes_map,
     open_nuscenes,
     scene_location,
-)
-from insmapper_ros.data.scene_bag import (
-    SceneImage,
-    SceneSample,
-    SceneSummary,
-    file_reader,
-    print_summary,
-    write_scene_bag,
 )
 from insmapper_ros.errors import DataError
 from insmapper_ros.rig import Rig

@@ -3,12 +3,12 @@
 Steps (each deterministic, so the same command gives the same bytes on the same software
 stack):
 
-1. :func:`insmapper_ros.data.procedural.generate_world` with ``--seed`` and the nuScenes rig at
+1. :func:`insmapper_ros.worlds.procedural.generate_world` with ``--seed`` and the nuScenes rig at
    ``--width`` x ``--height`` (intrinsics scaled from 1600x900), keyframes every 0.5 s (2 Hz).
 2. :func:`insmapper_ros.data.nuscenes_writer.write_nuscenes`: JPEG quality ``--quality``; each
-   camera rendered by :class:`insmapper_ros.data.renderer.Renderer` at the ego pose of its own
+   camera rendered by :class:`insmapper_ros.render.renderer.Renderer` at the ego pose of its own
    timestamp (interpolated; nuScenes firing offsets), scene materials fixed by ``--seed``.
-3. :func:`insmapper_ros.data.convert_nuscenes.convert_scene` on the written dataset (the same
+3. :func:`insmapper_ros.convert.convert_nuscenes.convert_scene` on the written dataset (the same
    path a real nuScenes dataroot takes), ground truth from the written map expansion.
 
 Stamps are fixed by the procedural world (``BASE_STAMP_NS`` + seed offset), tokens are hashes of
@@ -23,10 +23,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from insmapper_ros.data.convert_nuscenes import convert_scene
+from insmapper_ros.convert.convert_nuscenes import convert_scene
+from insmapper_ros.convert.scene_bag import SceneSummary
 from insmapper_ros.data.nuscenes_source import open_nuscenes
 from insmapper_ros.data.nuscenes_writer import write_nuscenes
-from insmapper_ros.data.scene_bag import SceneSummary
 from insmapper_ros.errors import DataError
 
 DEFAULT_SEED = 3
@@ -48,9 +48,9 @@ def make_sample(out_bag: Path, dataset_dir: Path, *, seed: int = DEFAULT_SEED,
         ConfigError: for bad generator arguments (kind, counts, sizes).
         DataError: when ``out_bag`` exists and ``overwrite`` is False.
     """
-    from insmapper_ros.data.procedural import generate_world
-    from insmapper_ros.data.renderer import Renderer
-    from insmapper_ros.data.rigs import nuscenes_rig
+    from insmapper_ros.data.builtin_rigs import nuscenes_rig
+    from insmapper_ros.render.renderer import Renderer
+    from insmapper_ros.worlds.procedural import generate_world
 
     if Path(out_bag).exists() and not overwrite:
         raise DataError(f'bag {str(out_bag)!r} already exists (pass overwrite / --overwrite)')

@@ -1,0 +1,1 @@
+"""Rendering camera images of a world: ground texture, paint, sky, obstacles, noise (ROS-free)."""

@@ -1,0 +1,1 @@
+"""Procedural worlds: roads and junctions with their map elements (ROS-free)."""
