@@ -11,6 +11,12 @@ Presets:
     ``small``: a CPU-friendly InsMapper for this project's own training and demo (ResNet-18,
         smaller input, BEV and decoder; sizes picked by measurement, see docs/model.md). All
         three InsMapper modules stay on.
+    ``maptr_nano``, ``maptr_tiny``: MapTR itself (hustvl/MapTR ``maptr_nano_r18_110e.py`` and
+        ``maptr_tiny_r50_24e.py``), i.e. InsMapper with its three inner-instance modules off
+        (``hierarchical`` queries, no fusion, no aggregation) and the MapTR switches on: fixed
+        scale input, TemporalSelfAttention, can_bus MLP, level embedding, MapTR's GKT sampling,
+        3 classes, BEV in the nuScenes LIDAR_TOP frame. Released MapTR weights load into them
+        with ``insmapper import-maptr`` (:mod:`insmapper_ros.model.import_maptr`).
 """
 
 from __future__ import annotations
@@ -30,6 +36,10 @@ QUERY_FUSIONS = ('none', 'mean', 'ffn', 'attention')
 AGGREGATIONS = ('off', 'vanilla', 'inner')
 AGGREGATION_POSITIONS = ('after_cross', 'before_cross')
 RESNET_DEPTHS = (18, 34, 50, 101)
+RESIZE_MODES = ('letterbox', 'fixed_scale')
+GKT_SAMPLING = ('insmapper', 'maptr')
+BEV_SELF_ATTENTIONS = ('deformable', 'temporal')
+BEV_FRAMES = ('base_link', 'nuscenes_lidar')
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -53,6 +63,12 @@ class InputConfig:
             ``min(H / h, W / w)`` and padded at the bottom/right.
         mean: per-channel RGB mean on the 0-255 scale (ImageNet).
         std: per-channel RGB std on the 0-255 scale (ImageNet).
+        resize: ``letterbox`` (scale into H x W, ours) or ``fixed_scale`` (MapTR's test
+            pipeline: normalise, resize by ``scale`` to ``int(h * s) x int(w * s)``, zero-pad
+            bottom/right to a multiple of ``pad_divisor``; the input size then follows the
+            camera resolution and H x W are the nominal size for 1600x900 cameras).
+        scale: the fixed scale factor (``fixed_scale`` only; MapTR nano 0.2, tiny 0.5).
+        pad_divisor: padded sizes are multiples of this (``fixed_scale`` only; MapTR 32).
     """
 
     num_cameras: int = 6
@@ -60,13 +76,17 @@ class InputConfig:
     width: int = 800
     mean: tuple[float, float, float] = (123.675, 116.28, 103.53)
     std: tuple[float, float, float] = (58.395, 57.12, 57.375)
+    resize: str = 'letterbox'
+    scale: float = 1.0
+    pad_divisor: int = 32
 
     def __post_init__(self) -> None:
-        """Validate sizes."""
-        for name in ('num_cameras', 'height', 'width'):
+        """Validate sizes and the resize mode."""
+        for name in ('num_cameras', 'height', 'width', 'scale', 'pad_divisor'):
             _check_positive(f'input.{name}', getattr(self, name))
         if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) <= 0:
             raise ConfigError(f'input.mean/std must be 3 values, std > 0: {self.mean}, {self.std}')
+        _check_choice('input.resize', self.resize, RESIZE_MODES)
 
 
 @dataclass(frozen=True)
@@ -104,6 +124,14 @@ class ViewTransformConfig:
         kernel_cols: columns of the kernel (paper 5).
         self_attn_heads: heads of the BEV deformable self-attention.
         self_attn_points: sampling points per head of the BEV deformable self-attention.
+        self_attention: ``deformable`` (ours: plain deformable self-attention) or ``temporal``
+            (MapTR's TemporalSelfAttention in single-frame mode: offsets and weights from
+            ``[bev, bev + pos]``, two sampled copies of the BEV averaged).
+        sampling: GKT sampling details, ``insmapper`` (ours, see :mod:`..gkt`) or ``maptr``
+            (MapTR's: kernel taps at ``round(u * w + k)``, every head of a hit camera sampled,
+            depth epsilon 1e-5, attention weights from the query without positional encoding).
+        can_bus: add MapTR's can_bus MLP (18 ego-motion values -> d) to every BEV query.
+        level_embed: add MapTR's learned feature-level embedding (one level) to the features.
     """
 
     bev_x: int = 200
@@ -114,11 +142,18 @@ class ViewTransformConfig:
     kernel_cols: int = 5
     self_attn_heads: int = 8
     self_attn_points: int = 4
+    self_attention: str = 'deformable'
+    sampling: str = 'insmapper'
+    can_bus: bool = False
+    level_embed: bool = False
 
     def __post_init__(self) -> None:
         """Validate sizes; kernels must be odd so that they centre on the pixel."""
         for name in ('bev_x', 'bev_y', 'num_layers', 'self_attn_heads', 'self_attn_points'):
             _check_positive(f'view_transform.{name}', getattr(self, name))
+        _check_choice('view_transform.self_attention', self.self_attention,
+                      BEV_SELF_ATTENTIONS)
+        _check_choice('view_transform.sampling', self.sampling, GKT_SAMPLING)
         if not self.pillar_heights_m:
             raise ConfigError('view_transform.pillar_heights_m must not be empty')
         for name in ('kernel_rows', 'kernel_cols'):
@@ -162,6 +197,8 @@ class DecoderConfig:
     Attributes:
         num_layers: decoder layers, each with its own heads (paper 6).
         num_heads: heads of the self-, cross- and inner-instance attention (paper 8).
+        self_attn_heads: heads of the decoder self-attention when it differs from
+            ``num_heads`` (MapTR-nano: 4 with 8 cross-attention heads); 0 = ``num_heads``.
         num_points: sampling points per head of the deformable cross-attention (paper 4).
         aggregation: inner-instance feature aggregation ``off``, ``vanilla`` or ``inner``.
         aggregation_position: ``after_cross`` (paper) or ``before_cross`` (ablation).
@@ -171,6 +208,7 @@ class DecoderConfig:
 
     num_layers: int = 6
     num_heads: int = 8
+    self_attn_heads: int = 0
     num_points: int = 4
     aggregation: str = 'inner'
     aggregation_position: str = 'after_cross'
@@ -180,6 +218,9 @@ class DecoderConfig:
         """Validate the counts, the alternatives and epsilon."""
         for name in ('num_layers', 'num_heads', 'num_points'):
             _check_positive(f'decoder.{name}', getattr(self, name))
+        if self.self_attn_heads < 0:
+            raise ConfigError(f'decoder.self_attn_heads = {self.self_attn_heads!r} must be >= 0 '
+                              '(0 = num_heads)')
         _check_choice('decoder.aggregation', self.aggregation, AGGREGATIONS)
         _check_choice('decoder.aggregation_position', self.aggregation_position,
                       AGGREGATION_POSITIONS)
@@ -231,7 +272,11 @@ class ModelConfig:
         ffn_dims: hidden width of every FFN (paper 512).
         dropout: dropout of attention residuals and FFNs (paper 0.1).
         num_classes: K (paper 4, MapTR order with MapTRv2's centerline).
-        bev_range_m: (x_min, x_max, y_min, y_max) of the patch in base_link metres.
+        bev_range_m: (x_min, x_max, y_min, y_max) of the patch in metres of ``bev_frame``.
+        bev_frame: the frame the BEV (and every prediction) is expressed in: ``base_link``
+            (ours) or ``nuscenes_lidar`` (MapTR: nuScenes LIDAR_TOP, x right, y forward; the
+            node converts to base_link with a configurable ``base_link <- bev`` transform,
+            :mod:`insmapper_ros.model.bev_frame`).
         input, backbone, view_transform, queries, decoder, aux: the sub-configs.
     """
 
@@ -241,6 +286,7 @@ class ModelConfig:
     dropout: float = 0.1
     num_classes: int = 4
     bev_range_m: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0)
+    bev_frame: str = 'base_link'
     input: InputConfig = field(default_factory=InputConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     view_transform: ViewTransformConfig = field(default_factory=ViewTransformConfig)
@@ -261,6 +307,7 @@ class ModelConfig:
                               f'heads ({heads} pillar heights) and the BEV self-attention heads')
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f'dropout = {self.dropout!r} must be in [0, 1)')
+        _check_choice('bev_frame', self.bev_frame, BEV_FRAMES)
         x0, x1, y0, y1 = self.bev_range_m
         if not (x1 > x0 and y1 > y0):
             raise ConfigError(f'bev_range_m = {self.bev_range_m} is empty')
@@ -268,6 +315,31 @@ class ModelConfig:
     def replace(self, **changes: Any) -> ModelConfig:
         """A copy with top-level fields replaced (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
+
+
+def _maptr(name: str, depth: int, scale: float, size: tuple[int, int], bev: tuple[int, int],
+           decoder_layers: int, self_attn_heads: int, num_instances: int) -> ModelConfig:
+    """A MapTR config (hustvl/MapTR ``projects/configs/maptr/``, commit a6872d8).
+
+    MapTR is InsMapper without the three inner-instance modules: ``hierarchical`` queries
+    (``instance_pts``), no query fusion, no feature aggregation; plus MapTR's switches. The BEV
+    is MapTR's: x right over [-15, 15] m (``bev_w`` columns), y forward over [-30, 30] m
+    (``bev_h`` rows) in the nuScenes LIDAR_TOP frame (``bev_frame``).
+    """
+    bev_x, bev_y = bev
+    return ModelConfig(
+        preset=name,
+        num_classes=3,
+        bev_range_m=(-15.0, 15.0, -30.0, 30.0),
+        bev_frame='nuscenes_lidar',
+        input=InputConfig(height=size[0], width=size[1], resize='fixed_scale', scale=scale),
+        backbone=BackboneConfig(depth=depth),
+        view_transform=ViewTransformConfig(bev_x=bev_x, bev_y=bev_y, self_attention='temporal',
+                                           sampling='maptr', can_bus=True, level_embed=True),
+        queries=QueryConfig(num_instances=num_instances, scheme='hierarchical', fusion='none'),
+        decoder=DecoderConfig(num_layers=decoder_layers, self_attn_heads=self_attn_heads,
+                              aggregation='off', blocking_epsilon=0.0),
+    )
 
 
 PRESETS: dict[str, ModelConfig] = {
@@ -282,6 +354,10 @@ PRESETS: dict[str, ModelConfig] = {
         queries=QueryConfig(num_instances=50, num_points=20, fusion_ffn_hidden=256),
         decoder=DecoderConfig(num_layers=3, num_heads=4),
     ),
+    # maptr_nano_r18_110e.py: 0.2 x 1600x900 -> 320x180, padded 320x192; BEV 80 x 40 (0.75 m)
+    'maptr_nano': _maptr('maptr_nano', 18, 0.2, (192, 320), (40, 80), 2, 4, 100),
+    # maptr_tiny_r50_24e.py / _110e.py: 0.5 -> 800x450, padded 800x480; BEV 200 x 100 (0.3 m)
+    'maptr_tiny': _maptr('maptr_tiny', 50, 0.5, (480, 800), (100, 200), 6, 8, 50),
 }
 
 

@@ -29,14 +29,16 @@ class DecoderLayer(nn.Module):
         aggregation: a :class:`FeatureAggregation` or None (``off``).
         aggregation_before_cross: place the aggregation before the cross-attention.
         dropout: dropout.
+        self_attn_heads: heads of the self-attention when they differ from ``num_heads``
+            (MapTR-nano: 4 self-attention heads, 8 cross-attention heads); 0 = ``num_heads``.
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, num_heads: int, num_points: int,
                  aggregation: FeatureAggregation | None, aggregation_before_cross: bool,
-                 dropout: float) -> None:
+                 dropout: float, self_attn_heads: int = 0) -> None:
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(embed_dims, num_heads, dropout=dropout,
-                                               batch_first=True)
+        self.self_attn = nn.MultiheadAttention(embed_dims, self_attn_heads or num_heads,
+                                               dropout=dropout, batch_first=True)
         self.self_dropout = nn.Dropout(dropout)
         self.norm_self = nn.LayerNorm(embed_dims)
         self.cross_attn = DeformableAttention(embed_dims, num_heads, num_points, dropout)

@@ -18,6 +18,18 @@ Choices where MapTR / the paper leave room **[our choice]**:
   positions outside the feature map are clamped to its border (as MapTR clamps);
 - a head (pillar height) whose point is behind the camera (depth <= 0.1 m) or outside the padded
   input image contributes zero for that camera; a camera "sees" a cell when any head is valid.
+
+``sampling = 'maptr'`` switches these to MapTR's ``GeometrySptialCrossAttention`` /
+``GeometryKernelAttention`` (hustvl/MapTR a6872d8, ``maptr/modules/geometry_kernel_attention.py``
+and its CUDA kernel): the tap of kernel offset k is ``round(u_norm * w + k)`` (float32, half to
+even) clipped to the map, every head of a camera that sees the cell is sampled (also a head whose
+point is behind the camera or outside the image: its coordinates come from the division by
+``max(depth, 1e-5)`` and the clip), the depth epsilon is 1e-5, the attention weights come from
+the query without the positional encoding (MapTR's ``BEVFormerLayer`` passes none to the
+cross-attention), and the 15 taps are ordered x-major (k = 3 (dx + 2) + (dy + 1)) as MapTR's
+``grid_offsets``, so that released weights load unchanged. ``can_bus`` and ``level_embed`` add
+MapTR's can_bus MLP and level embedding; ``self_attention = 'temporal'`` uses MapTR's
+TemporalSelfAttention (:mod:`insmapper_ros.model.maptr_encoder`).
 """
 
 from __future__ import annotations
@@ -26,8 +38,10 @@ import torch
 from torch import nn
 
 from insmapper_ros.model.deformable_attention import DeformableAttention
+from insmapper_ros.model.maptr_encoder import CanBusMLP, TemporalSelfAttention
 
 _MIN_DEPTH_M = 0.1
+MAPTR_MIN_DEPTH = 1e-5
 
 
 def gkt_gather(value: torch.Tensor, index: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -50,24 +64,29 @@ def gkt_gather(value: torch.Tensor, index: torch.Tensor, weights: torch.Tensor) 
 
 
 def project_points(points: torch.Tensor, projections: torch.Tensor,
-                   image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Project base_link points into every camera.
+                   image_size: tuple[int, int],
+                   min_depth: float = _MIN_DEPTH_M) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project BEV-frame points into every camera.
 
     Args:
-        points: (L, Z, 3) base_link metres.
-        projections: (B, N, 4, 4) base_link homogeneous -> pixel (u*z, v*z, z, 1) of the input.
+        points: (L, Z, 3) metres in the BEV frame (base_link for our presets).
+        projections: (B, N, 4, 4) BEV frame homogeneous -> pixel (u*z, v*z, z, 1) of the input.
         image_size: (H, W) of the padded input.
+        min_depth: points need a depth above this; divisions use ``max(depth, min_depth)``
+            (0.1 m ours, 1e-5 MapTR's ``point_sampling``).
 
     Returns:
         uv_norm (B, N, L, Z, 2) pixel / (W, H), and valid (B, N, L, Z) bool (in front, inside).
     """
     homog = torch.cat([points, points.new_ones(points.shape[:-1] + (1,))], -1)
-    cam = torch.einsum('bnij,lzj->bnlzi', projections.to(points.dtype), homog)
+    # (B, N, 1, 1, 4, 4) @ (L, Z, 4, 1) -> (B, N, L, Z, 4): a matmul as MapTR's point_sampling
+    cam = torch.matmul(projections.to(points.dtype)[:, :, None, None],
+                       homog[..., None]).squeeze(-1)
     depth = cam[..., 2]
-    uv = cam[..., :2] / depth.clamp(min=_MIN_DEPTH_M)[..., None]
+    uv = cam[..., :2] / depth.clamp(min=min_depth)[..., None]
     height, width = image_size
     uv_norm = uv / torch.tensor([width, height], dtype=uv.dtype, device=uv.device)
-    valid = (depth > _MIN_DEPTH_M) & (uv_norm > 0).all(-1) & (uv_norm < 1).all(-1)
+    valid = (depth > min_depth) & (uv_norm > 0).all(-1) & (uv_norm < 1).all(-1)
     return uv_norm, valid
 
 
@@ -79,16 +98,21 @@ class GeometryKernelAttention(nn.Module):
         num_heads: M, equal to the number of pillar heights.
         kernel_size: (rows, cols), both odd.
         dropout: dropout before the residual.
+        sampling: ``insmapper`` or ``maptr`` (see the module docstring).
     """
 
     def __init__(self, embed_dims: int, num_heads: int, kernel_size: tuple[int, int],
-                 dropout: float = 0.1) -> None:
+                 dropout: float = 0.1, sampling: str = 'insmapper') -> None:
         super().__init__()
         self.num_heads = num_heads
+        self.maptr = sampling == 'maptr'
         rows, cols = kernel_size
         dr, dc = torch.meshgrid(torch.arange(rows) - rows // 2, torch.arange(cols) - cols // 2,
                                 indexing='ij')
-        self.register_buffer('kernel_offsets', torch.stack([dc, dr], -1).view(-1, 2),
+        offsets = torch.stack([dc, dr], -1)  # (rows, cols, 2) (col, row)
+        if self.maptr:
+            offsets = offsets.transpose(0, 1)  # MapTR's grid_offsets: x-major
+        self.register_buffer('kernel_offsets', offsets.reshape(-1, 2),
                              persistent=False)  # (T, 2) (col, row)
         self.attention_weights = nn.Linear(embed_dims, num_heads * rows * cols)
         self.value_proj = nn.Linear(embed_dims, embed_dims)
@@ -119,12 +143,12 @@ class GeometryKernelAttention(nn.Module):
         batch, cams, dims, h, w = features.shape
         queries = query.shape[1]
         heads = self.num_heads
-        weights = self.attention_weights(query + query_pos)
+        weights = self.attention_weights(query if self.maptr else query + query_pos)
         weights = weights.view(batch, queries, heads, -1).softmax(-1)  # (B, L, M, T)
         # (B, N, d, h, w) -> (B, N, h*w, M, D)
         value = self.value_proj(features.flatten(3).transpose(2, 3))
         value = value.view(batch, cams, h * w, heads, dims // heads)
-        cell = torch.floor(uv_cells).long()  # (B, N, L, M, 2) (col, row)
+        cell = uv_cells if self.maptr else torch.floor(uv_cells).long()  # (col, row)
         out = query.new_zeros(batch, queries, heads, dims // heads)
         hits = query.new_zeros(batch, queries)
         for b in range(batch):
@@ -135,28 +159,40 @@ class GeometryKernelAttention(nn.Module):
                     continue
                 # (L', M, 1, 2) + (T, 2) -> (L', M, T, 2)
                 pos = cell[b, n, rows][:, :, None, :] + self.kernel_offsets
+                if self.maptr:  # MapTR rounds after adding the offset, in float32
+                    pos = pos.round().long()
                 col = pos[..., 0].clamp(0, w - 1)
                 row = pos[..., 1].clamp(0, h - 1)
-                head_valid = valid[b, n, rows].to(weights.dtype)[:, :, None]  # (L', M, 1)
-                out[b, rows] += gkt_gather(value[b, n], row * w + col,
-                                           weights[b, rows] * head_valid)
+                tap_weights = weights[b, rows]
+                if not self.maptr:  # ours: invalid heads contribute zero
+                    tap_weights = tap_weights * valid[b, n, rows].to(weights.dtype)[:, :, None]
+                out[b, rows] += gkt_gather(value[b, n], row * w + col, tap_weights)
                 hits[b, rows] += 1.0
         out = out.flatten(2) / hits.clamp(min=1.0)[..., None]
         return query + self.dropout(self.output_proj(out))
 
 
 class GKTEncoderLayer(nn.Module):
-    """BEV deformable self-attention -> norm -> GKT cross-attention -> norm -> FFN -> norm."""
+    """BEV self-attention -> norm -> GKT cross-attention -> norm -> FFN -> norm.
+
+    The self-attention is :class:`DeformableAttention` (ours) or MapTR's
+    :class:`TemporalSelfAttention` in single-frame mode (``self_attention = 'temporal'``).
+    """
 
     def __init__(self, embed_dims: int, ffn_dims: int, self_attn_heads: int,
                  self_attn_points: int, num_gkt_heads: int, kernel_size: tuple[int, int],
-                 dropout: float) -> None:
+                 dropout: float, self_attention: str = 'deformable',
+                 sampling: str = 'insmapper') -> None:
         super().__init__()
-        self.self_attn = DeformableAttention(embed_dims, self_attn_heads, self_attn_points,
-                                             dropout)
+        if self_attention == 'temporal':
+            self.self_attn: nn.Module = TemporalSelfAttention(embed_dims, self_attn_heads,
+                                                              self_attn_points, dropout)
+        else:
+            self.self_attn = DeformableAttention(embed_dims, self_attn_heads, self_attn_points,
+                                                 dropout)
         self.norm1 = nn.LayerNorm(embed_dims)
         self.cross_attn = GeometryKernelAttention(embed_dims, num_gkt_heads, kernel_size,
-                                                  dropout)
+                                                  dropout, sampling)
         self.norm2 = nn.LayerNorm(embed_dims)
         self.ffn = nn.Sequential(nn.Linear(embed_dims, ffn_dims), nn.ReLU(inplace=True),
                                  nn.Dropout(dropout), nn.Linear(ffn_dims, embed_dims),
@@ -189,16 +225,26 @@ class GKTViewTransformer(nn.Module):
         self_attn_points: points per head of the BEV self-attention.
         dropout: dropout.
         feature_stride: input pixels per feature-map cell (32 for ResNet C5).
+        self_attention: ``deformable`` or ``temporal`` (MapTR's TemporalSelfAttention).
+        sampling: ``insmapper`` or ``maptr`` GKT sampling (module docstring).
+        can_bus: add MapTR's can_bus MLP output to every BEV query.
+        level_embed: add MapTR's (single) feature-level embedding to the camera features.
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,
                  bev_range_m: tuple[float, float, float, float],
                  pillar_heights_m: tuple[float, ...], kernel_size: tuple[int, int],
                  num_layers: int, num_cameras: int, self_attn_heads: int,
-                 self_attn_points: int, dropout: float, feature_stride: int = 32) -> None:
+                 self_attn_points: int, dropout: float, feature_stride: int = 32,
+                 self_attention: str = 'deformable', sampling: str = 'insmapper',
+                 can_bus: bool = False, level_embed: bool = False) -> None:
         super().__init__()
         self.bev_shape = (bev_y, bev_x)
         self.feature_stride = feature_stride
+        self.min_depth = MAPTR_MIN_DEPTH if sampling == 'maptr' else _MIN_DEPTH_M
+        self.can_bus_mlp = CanBusMLP(embed_dims) if can_bus else None
+        self.level_embeds = (nn.Parameter(torch.empty(1, embed_dims).normal_())
+                             if level_embed else None)
         self.bev_queries = nn.Embedding(bev_y * bev_x, embed_dims)
         # MapTR's LearnedPositionalEncoding: half the channels from x, half from y
         self.pos_x = nn.Embedding(bev_x, embed_dims // 2)
@@ -206,7 +252,8 @@ class GKTViewTransformer(nn.Module):
         self.cams_embeds = nn.Parameter(torch.empty(num_cameras, embed_dims).normal_())
         self.layers = nn.ModuleList(
             GKTEncoderLayer(embed_dims, ffn_dims, self_attn_heads, self_attn_points,
-                            len(pillar_heights_m), kernel_size, dropout)
+                            len(pillar_heights_m), kernel_size, dropout, self_attention,
+                            sampling)
             for _ in range(num_layers))
         x0, x1, y0, y1 = bev_range_m
         ref_x = (torch.arange(bev_x, dtype=torch.float32) + 0.5) / bev_x
@@ -228,13 +275,17 @@ class GKTViewTransformer(nn.Module):
         return pos.flatten(0, 1)
 
     def forward(self, features: torch.Tensor, projections: torch.Tensor,
-                image_size: tuple[int, int]) -> torch.Tensor:
+                image_size: tuple[int, int],
+                can_bus: torch.Tensor | None = None) -> torch.Tensor:
         """Lift camera features to the BEV.
 
         Args:
             features: (B, N, d, h, w) neck features.
-            projections: (B, N, 4, 4) base_link -> input pixels.
+            projections: (B, N, 4, 4) BEV frame -> input pixels.
             image_size: (H, W) of the padded network input.
+            can_bus: (B, 18) float, MapTR's can_bus vector as its MLP sees it (entries 0-2 and
+                17 zero in single-frame mode, see :func:`..maptr_encoder.single_frame_can_bus`);
+                used only with ``can_bus`` on, where None means zeros.
 
         Returns:
             (B, d, Y, X) BEV features.
@@ -243,13 +294,23 @@ class GKTViewTransformer(nn.Module):
         if cams != self.cams_embeds.shape[0]:
             raise ValueError(f'got {cams} cameras, the model has {self.cams_embeds.shape[0]}')
         features = features + self.cams_embeds.to(features.dtype)[None, :, :, None, None]
+        if self.level_embeds is not None:
+            features = features + self.level_embeds[0].to(features.dtype)[None, None, :, None,
+                                                                          None]
         uv_norm, valid = project_points(self.pillar_points_m.to(features.dtype), projections,
-                                        image_size)
+                                        image_size, self.min_depth)
         height, width = image_size
         cells_per_norm = torch.tensor([width / self.feature_stride, height / self.feature_stride],
                                       dtype=uv_norm.dtype, device=uv_norm.device)
+        if self.min_depth == MAPTR_MIN_DEPTH:  # MapTR multiplies by the feature map's (w, h)
+            cells_per_norm = torch.tensor([features.shape[-1], features.shape[-2]],
+                                          dtype=uv_norm.dtype, device=uv_norm.device)
         uv_cells = uv_norm * cells_per_norm  # (B, N, L, M, 2) in feature-map cells
         bev = self.bev_queries.weight.to(features.dtype)[None].expand(batch, -1, -1)
+        if self.can_bus_mlp is not None:
+            if can_bus is None:
+                can_bus = features.new_zeros(batch, self.can_bus_mlp.num_values)
+            bev = bev + self.can_bus_mlp(can_bus.to(features.dtype))[:, None, :]
         pos = self.positional_encoding().to(features.dtype)[None].expand(batch, -1, -1)
         ref = self.bev_ref.to(features.dtype)[None].expand(batch, -1, -1)
         for layer in self.layers:

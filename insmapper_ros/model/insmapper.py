@@ -1,5 +1,11 @@
 """The InsMapper network and its one builder, :func:`build_model`.
 
+MapTR is this network with the three inner-instance modules off (``hierarchical`` queries,
+fusion ``none``, aggregation ``off``) and MapTR's encoder switches on (``view_transform``:
+``temporal`` self-attention, ``maptr`` GKT sampling, can_bus MLP, level embedding); the
+``maptr_nano`` / ``maptr_tiny`` presets are exactly that, see
+:mod:`insmapper_ros.model.config`.
+
 Shape letters: B batch, N cameras, H/W padded input, h/w feature map, d embedding width,
 X/Y BEV cells along base_link x/y, Q instances, P points per instance, K classes.
 
@@ -68,15 +74,18 @@ class InsMapper(nn.Module):
         self.bev_seg_head = bev_seg_head
         self.one_to_many = one_to_many
 
-    def forward(self, images: torch.Tensor, projections: torch.Tensor) -> ModelOutput:
+    def forward(self, images: torch.Tensor, projections: torch.Tensor,
+                can_bus: torch.Tensor | None = None) -> ModelOutput:
         """Predict map instances for a batch of multi-camera frames.
 
         Args:
             images: (B, N, 3, H, W) float, ImageNet-normalised RGB, padded bottom/right to the
                 config's input size (see :func:`insmapper_ros.model.preprocess.preprocess_frame`).
-            projections: (B, N, 4, 4) float, base_link homogeneous points -> pixel coordinates
-                ``(u*z, v*z, z, 1)`` of the resized, padded input (MapTR's ``lidar2img`` with
-                base_link in place of LIDAR_TOP).
+            projections: (B, N, 4, 4) float, BEV-frame homogeneous points -> pixel coordinates
+                ``(u*z, v*z, z, 1)`` of the resized, padded input (MapTR's ``lidar2img``; the BEV
+                frame is ``config.bev_frame``: base_link for our presets, LIDAR_TOP for MapTR's).
+            can_bus: (B, 18) MapTR's single-frame can_bus vector, for models with
+                ``view_transform.can_bus`` (None = zeros); ignored otherwise.
 
         Returns:
             :class:`ModelOutput`: ``pred_logits`` (B, Q, K), ``pred_points`` (B, Q, P, 2)
@@ -95,11 +104,9 @@ class InsMapper(nn.Module):
         if projections.shape != (batch, cams, 4, 4):
             raise InputError(f'projections must be {(batch, cams, 4, 4)}, '
                              f'got {tuple(projections.shape)}')
-        # (B, N, 3, H, W) -> (B*N, 3, H, W)
-        features = self.neck(self.backbone(images.flatten(0, 1))).contiguous()
-        # (B*N, d, h, w) -> (B, N, d, h, w)
-        features = features.view(batch, cams, *features.shape[1:])
-        bev = self.view_transform(features, projections, (height, width))  # (B, d, Y, X)
+        features = self.image_features(images)
+        bev = self.view_transform(features, projections, (height, width),
+                                  can_bus)  # (B, d, Y, X)
         bev_shape = bev.shape[2:]
         bev_tokens = bev.flatten(2).transpose(1, 2)  # (B, Y*X, d)
 
@@ -117,6 +124,14 @@ class InsMapper(nn.Module):
         last = layers[-1]
         return ModelOutput(pred_logits=last.pred_logits, pred_points=last.pred_points,
                            aux_outputs=layers[:-1], extras=extras)
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3, H, W) normalised images -> (B, N, d, h, w) neck features."""
+        batch, cams = images.shape[:2]
+        # (B, N, 3, H, W) -> (B*N, 3, H, W)
+        features = self.neck(self.backbone(images.flatten(0, 1))).contiguous()
+        # (B*N, d, h, w) -> (B, N, d, h, w)
+        return features.view(batch, cams, *features.shape[1:])
 
     def _decode(self, queries: torch.Tensor, num_instances: int, bev_tokens: torch.Tensor,
                 bev_shape: tuple[int, int]) -> list[LayerOutput]:
@@ -164,7 +179,9 @@ def build_model(config: ModelConfig) -> InsMapper:
     view_transform = GKTViewTransformer(
         d, config.ffn_dims, vt.bev_x, vt.bev_y, config.bev_range_m, vt.pillar_heights_m,
         (vt.kernel_rows, vt.kernel_cols), vt.num_layers, config.input.num_cameras,
-        vt.self_attn_heads, vt.self_attn_points, config.dropout)
+        vt.self_attn_heads, vt.self_attn_points, config.dropout,
+        self_attention=vt.self_attention, sampling=vt.sampling, can_bus=vt.can_bus,
+        level_embed=vt.level_embed)
     queries = QueryGenerator(q.scheme, q.num_instances, q.num_points, d)
     fusion = QueryFusion(q.fusion, q.num_points, d, dec.num_heads, q.fusion_ffn_hidden,
                          config.dropout)
@@ -176,7 +193,7 @@ def build_model(config: ModelConfig) -> InsMapper:
                                              dec.blocking_epsilon, config.dropout)
         layers.append(DecoderLayer(d, config.ffn_dims, dec.num_heads, dec.num_points,
                                    aggregation, dec.aggregation_position == 'before_cross',
-                                   config.dropout))
+                                   config.dropout, dec.self_attn_heads))
     decoder = MapDecoder(layers, [RegressionHead(d) for _ in range(dec.num_layers)])
     cls_heads = [ClassificationHead(d, config.num_classes) for _ in range(dec.num_layers)]
     bev_seg = (BevSegmentationHead(d, config.aux.bev_seg_classes)

@@ -1,0 +1,98 @@
+"""Shared pieces of the MapTR tests: the reference fixture and MapTR-format state dicts."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from insmapper_ros.model import build_model
+from insmapper_ros.model.config import ModelConfig
+from insmapper_ros.model.import_maptr import map_key
+
+FIXTURE = Path(os.environ.get(
+    'INSMAPPER_MAPTR_FIXTURE',
+    Path(__file__).resolve().parents[2].parent / 'shared' / 'fixtures' / 'maptr_nano'))
+
+
+def fixture_dir() -> Path:
+    """The MapTR-nano reference fixture folder; skips the test when it is not there."""
+    if not (FIXTURE / 'weights.safetensors').is_file():
+        pytest.skip(f'MapTR reference fixture not found at {FIXTURE} '
+                    '(set INSMAPPER_MAPTR_FIXTURE)')
+    return FIXTURE
+
+
+def load_case(case: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+    """(inputs, MapTR's outputs, img (1, N, 3, Hp, Wp) float32) of ``case_<case>``.
+
+    The image tensor is built exactly as the fixture README defines it: float32
+    ``(u8 - mean) / std``, zero padding at the bottom and right.
+    """
+    folder = fixture_dir()
+    inputs = dict(np.load(folder / f'case_{case}.npz'))
+    outputs = dict(np.load(folder / f'outputs_case_{case}.npz'))
+    u8 = inputs['img_u8']
+    h, w = u8.shape[1:3]
+    hp, wp = (int(v) for v in inputs['img_shape'][0][:2])
+    norm = (u8.astype(np.float32) - inputs['img_norm_mean']) / inputs['img_norm_std']
+    img = np.zeros((1, len(u8), 3, hp, wp), np.float32)
+    img[0, :, :, :h, :w] = norm.transpose(0, 3, 1, 2)
+    return inputs, outputs, img
+
+
+def nano_maptr_keys() -> list[str]:
+    """The 240 keys of the fixture's MapTR-nano state dict (``state_dict_keys.txt``)."""
+    lines = (fixture_dir() / 'state_dict_keys.txt').read_text().splitlines()
+    return [line.split('\t')[0] for line in lines if line.strip()]
+
+
+def maptr_keys_for(config: ModelConfig, nano_keys: list[str]) -> list[str]:
+    """MapTR's key list for another decoder depth / backbone, derived from the nano keys."""
+    keys = ['img_backbone.' + k for k in build_model(config).backbone.state_dict()]
+    for key in nano_keys:
+        if key.startswith('img_backbone.'):
+            continue
+        for marker in ('decoder.layers.0.', 'cls_branches.0.', 'reg_branches.0.'):
+            if marker in key:
+                keys += [key.replace(marker, marker.replace('.0.', f'.{i}.'))
+                         for i in range(config.decoder.num_layers)]
+                break
+        else:
+            if not any(f'{m}{i}.' in key for m in ('decoder.layers.', 'cls_branches.',
+                                                   'reg_branches.') for i in range(1, 9)):
+                keys.append(key)
+    return keys
+
+
+def random_maptr_state_dict(config: ModelConfig, keys: list[str],
+                            seed: int = 0) -> dict[str, torch.Tensor]:
+    """A MapTR-format state dict for ``config`` with random values (shapes from our model)."""
+    own = build_model(config).state_dict()
+    generator = torch.Generator().manual_seed(seed)
+    out = {}
+    for key in keys:
+        if key.endswith('code_weights'):
+            out[key] = torch.ones(4)
+            continue
+        target = own[map_key(key)]
+        shape = (4, target.shape[1]) if key.endswith('level_embeds') else target.shape
+        if not target.is_floating_point():
+            out[key] = torch.zeros(shape, dtype=target.dtype)
+        elif key.endswith('running_var'):
+            out[key] = 0.5 + torch.rand(shape, generator=generator)
+        else:
+            out[key] = 0.05 * torch.randn(shape, generator=generator)
+    return out
+
+
+def save_mmcv_checkpoint(state: dict[str, torch.Tensor], path: Path) -> Path:
+    """Write ``state`` the way mmcv's ``save_checkpoint`` does (meta, state_dict, optimizer)."""
+    meta = {'mmcv_version': '1.4.0', 'CLASSES': ('divider', 'ped_crossing', 'boundary'),
+            'epoch': 110, 'iter': 1, 'config': "model = dict(type='MapTR')"}
+    torch.save({'meta': meta, 'state_dict': state, 'optimizer': {'state': {}, 'param_groups': []}},
+               path)
+    return path
