@@ -14,7 +14,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class BevRange:
-    """The perception patch in ``base_link`` (spec/MODEL.md section 1), metres."""
+    """The perception patch in ``base_link`` (docs/spec/model.md section 1), metres."""
 
     x_min: float = -30.0
     x_max: float = 30.0

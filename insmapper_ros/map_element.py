@@ -1,6 +1,6 @@
 """The map element: one vectorized instance of the HD map, as the core passes it around.
 
-Classes follow MapTR's order with MapTRv2's centerline index (spec/MODEL.md section 2) and the
+Classes follow MapTR's order with MapTRv2's centerline index (docs/spec/model.md section 2) and the
 ``insmapper_msgs/MapElement`` constants.
 """
 

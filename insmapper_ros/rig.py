@@ -11,7 +11,7 @@ import numpy as np
 
 from insmapper_ros.errors import CalibrationError
 
-# ROS camera names of the nuScenes rig, in the model's camera order (spec/MODEL.md section 2).
+# ROS camera names of the nuScenes rig, in the model's camera order (docs/spec/model.md section 2).
 NUSCENES_CAMERAS: tuple[str, ...] = (
     'cam_front', 'cam_front_right', 'cam_front_left',
     'cam_back', 'cam_back_left', 'cam_back_right',

@@ -1,4 +1,4 @@
-"""Topic and frame names of the bag layout and the node defaults (spec/ROS.md sections 2, 4)."""
+"""Topic and frame names: the bag layout, the node defaults (docs/spec/ros.md sections 2, 4)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Build ROS 2 interface packages into a virtual environment that has Jazzy from PyPI.
 
-Used by ``setup.sh``; see spec/ROS.md section 1. Steps:
+Used by ``setup.sh``; see docs/spec/ros.md section 1. Steps:
 
 1. Rewrite the wheels' CMake export files under ``<venv>/share/*/cmake/``: they name the wheel
    build machine's Python and numpy include directories (under ``/opt/python/cp3XX-cp3XX/``);

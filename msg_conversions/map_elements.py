@@ -1,6 +1,6 @@
 """Map elements: core :class:`MapElement` <-> ``insmapper_msgs/MapElementArray``, -> markers.
 
-Markers are ``visualization_msgs/MarkerArray`` for people (spec/ROS.md section 2).
+Markers are ``visualization_msgs/MarkerArray`` for people (docs/spec/ros.md section 2).
 """
 
 from __future__ import annotations

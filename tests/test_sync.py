@@ -1,4 +1,4 @@
-"""Behaviour of the camera synchroniser (spec/ROS.md section 3)."""
+"""Behaviour of the camera synchroniser (docs/spec/ros.md section 3)."""
 
 import random
 
@@ -10,7 +10,7 @@ from insmapper_ros.rig import NUSCENES_CAMERAS
 
 MS = 1_000_000
 PERIOD_NS = round(1e9 / 12)
-# nuScenes firing offsets from LIDAR_TOP in ms (spec/ROS.md section 3).
+# nuScenes firing offsets from LIDAR_TOP in ms (docs/spec/ros.md section 3).
 NUSCENES_OFFSETS_MS = {
     'cam_front_left': 7, 'cam_front': 15, 'cam_front_right': 22,
     'cam_back_right': 31, 'cam_back': 40, 'cam_back_left': 49,

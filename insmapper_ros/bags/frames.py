@@ -158,7 +158,7 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
     """Group a bag's images (with their camera_info) into one set per sample, in time order.
 
     Images are taken in stamp order, the newest per camera kept; a set is emitted as soon as
-    every camera has one and they span at most ``slop_s`` (the node's rule, spec/ROS.md
+    every camera has one and they span at most ``slop_s`` (the node's rule, docs/spec/ros.md
     section 3); its images are then consumed. Each set is matched to the ground truth whose
     stamp lies in ``[earliest - gt_window_s, latest]`` (nuScenes: the LIDAR_TOP sample time
     7-49 ms before the images), closest first; each ground truth goes to one set only, the first

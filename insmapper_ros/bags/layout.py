@@ -1,4 +1,4 @@
-"""The converted-scene bag layout (spec/ROS.md section 4), one small function per message type.
+"""The converted-scene bag layout (docs/spec/ros.md section 4), one function per message type.
 
 Topics (``<cam>`` = ROS camera name, e.g. ``cam_front`` or ``ring_front_center``):
 

@@ -1,4 +1,4 @@
-# Parameters of insmapper_node (spec/ROS.md section 2); defaults for the nuScenes rig.
+# Parameters of insmapper_node (docs/spec/ros.md section 2); defaults for the nuScenes rig.
 /**:
   ros__parameters:
     # Model order; the first camera is the reference whose stamp every output carries.

@@ -1,4 +1,5 @@
-# The paper setting (spec/MODEL.md section 5): MapTR-tiny schedule, 8 GPUs x batch 4, 24 epochs
+# The paper setting (docs/spec/model.md section 5): MapTR-tiny schedule, 8 GPUs x batch 4,
+# 24 epochs
 # of nuScenes train (28130 samples -> 879 steps per epoch at batch 32, 21096 steps).
 # torchrun --nproc_per_node 8 -m insmapper_ros.cli train \
 #     --config insmapper_ros/config/train_paper_r50.yaml --train <nuScenes train bags> \

@@ -1,6 +1,6 @@
 """Ground truth for one frame: the map elements of the ego patch in ``base_link``.
 
-One pipeline for every map source (spec/MODEL.md section 4, spec/DATA.md): a
+One pipeline for every map source (docs/spec/model.md section 4, docs/spec/data.md): a
 :class:`~insmapper_ros.vector_map.VectorMap` in the global frame and the ego pose go in; a list
 of :class:`~insmapper_ros.map_element.MapElement` in ``base_link`` comes out.
 
@@ -233,7 +233,7 @@ def permutation_targets(elements: list[MapElement], n_points: int = 20, max_shif
                         rng: np.random.Generator | None = None,
                         bev_range: BevRange | None = DEFAULT_RANGE,
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Permutation-equivalent point sets of each instance (spec/MODEL.md section 4).
+    """Permutation-equivalent point sets of each instance (docs/spec/model.md section 4).
 
     MapTR's ``shift_fixed_num_sampled_points_v2``. Counts per instance: an open polyline
     has 2 orderings (forward, reversed); a closed one with k distinct vertices (``points_m``

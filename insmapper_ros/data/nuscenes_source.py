@@ -1,6 +1,6 @@
 """Read a nuScenes dataroot with nuscenes-devkit: map expansion -> VectorMap, scenes -> samples.
 
-Map (spec/DATA.md, MODEL.md section 4), through ``NuScenesMap``:
+Map (docs/spec/data.md, docs/spec/model.md section 4), through ``NuScenesMap``:
 
 - ``lane_divider`` + ``road_divider`` lines -> dividers (style from the first
   ``lane_divider_segments`` ``segment_type`` when present; road dividers are double solid

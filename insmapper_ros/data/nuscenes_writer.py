@@ -12,7 +12,7 @@ Layout (nuScenes v1.0, devkit 1.2)::
 
 Timing: one sample per world pose; the sample's time is its LIDAR_TOP keyframe time (the pose's
 ``stamp_ns`` floored to microseconds, nuScenes' unit). The cameras fire after it at the measured
-nuScenes offsets (spec/ROS.md section 3, :data:`CAMERA_OFFSETS_US`; a camera not in that table
+nuScenes offsets (docs/spec/ros.md section 3, :data:`CAMERA_OFFSETS_US`; a camera not in that table
 fires at the sample time). Every camera image is
 rendered at the ego pose of **its own timestamp**, interpolated between the world's keyframe
 poses (translation linear, rotation slerp; extrapolated from the last interval after the last
@@ -42,7 +42,7 @@ from insmapper_ros.geometry import make_transform, quaternion_to_rotation, rotat
 from insmapper_ros.rig import CameraModel
 from insmapper_ros.world import EgoPose, World
 
-# Camera firing offsets after the LIDAR_TOP keyframe time, microseconds (spec/ROS.md section 3).
+# Camera firing offsets after the LIDAR_TOP keyframe time in microseconds (docs/spec/ros.md 3).
 CAMERA_OFFSETS_US: dict[str, int] = {
     'CAM_FRONT_LEFT': 7_000, 'CAM_FRONT': 15_000, 'CAM_FRONT_RIGHT': 22_000,
     'CAM_BACK_RIGHT': 31_000, 'CAM_BACK': 40_000, 'CAM_BACK_LEFT': 49_000,

@@ -1,4 +1,4 @@
-"""Chamfer-distance average precision, the MapTR evaluation protocol (spec/MODEL.md section 6).
+"""Chamfer-distance average precision, MapTR's evaluation protocol (docs/spec/model.md section 6).
 
 Steps, as in MapTR's ``map_utils`` (``mean_ap.py``, ``tpfp.py``, ``tpfp_chamfer.py``):
 

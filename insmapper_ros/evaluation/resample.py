@@ -1,4 +1,4 @@
-"""Even arc-length resampling of many polylines at once (spec/MODEL.md section 6, step 1).
+"""Even arc-length resampling of many polylines at once (docs/spec/model.md section 6, step 1).
 
 MapTR resamples every instance with ``LineString.interpolate`` at ``np.linspace(0, length, n)``,
 one Python call per point. Here all polylines of a batch are concatenated and resampled with one

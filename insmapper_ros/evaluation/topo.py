@@ -16,7 +16,7 @@ Algorithm (He et al., RoadRunner 2018; Sat2Graph ``metrics/topo/topo.py``,
    ``match_angle``; precision = matched / marbles, recall = matched / holes.
 5. Precision is averaged over paired seeds, recall over all seeds, TOPO = F1.
 
-Our choices (InsMapper never published its settings; spec/MODEL.md section 6):
+Our choices (InsMapper never published its settings; docs/spec/model.md section 6):
 
 - Parameters in metres: seed spacing 5, propagation 15, marble/hole spacing 0.5, match
   distance 1.0, match angle 30 degrees, predictions with score >= 0.3.

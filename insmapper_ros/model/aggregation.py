@@ -1,4 +1,4 @@
-"""Inner-instance feature aggregation (paper section 4.4, Fig. 8; spec/MODEL.md 3.3).
+"""Inner-instance feature aggregation (paper section 4.4, Fig. 8; docs/spec/model.md 3.3).
 
 A self-attention over all Q*P decoder queries whose mask is block-diagonal: a query attends only
 to the P queries of its own instance. Because the mask is block-diagonal it is computed as an

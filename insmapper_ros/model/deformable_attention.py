@@ -1,9 +1,9 @@
 """Single-level multi-scale deformable attention (Deformable-DETR), pure PyTorch.
 
 The ``grid_sample`` reference (bilinear, zero padding, ``align_corners=False``) is the one
-implementation (spec/MODEL.md section 2); ``tests/model`` checks it against an explicit per-point
-bilinear loop. Sampling locations are normalised to [0, 1] over the value map: x along its width,
-y along its height, pixel centres at ``(i + 0.5) / size``.
+implementation (docs/spec/model.md section 2); ``tests/model`` checks it against an explicit
+per-point bilinear loop. Sampling locations are normalised to [0, 1] over the value map: x along
+its width, y along its height, pixel centres at ``(i + 0.5) / size``.
 """
 
 from __future__ import annotations

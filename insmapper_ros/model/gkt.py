@@ -1,6 +1,6 @@
 """GKT view transformer (geometry-guided kernel attention, MapTR's ``GKT`` encoder).
 
-One encoder layer (spec/MODEL.md section 2): learned BEV queries (Y x X x d) plus a learned
+One encoder layer (docs/spec/model.md section 2): learned BEV queries (Y x X x d) plus a learned
 positional encoding; a deformable self-attention on the BEV; for each BEV cell its pillar points
 (one per configured height, one attention head each) are projected into every camera; around the
 projected feature-map cell a fixed kernel (3 x 5) is gathered and combined with learned softmax

@@ -1,4 +1,4 @@
-"""Classification and regression heads, one pair per decoder layer (spec/MODEL.md section 2).
+"""Classification and regression heads, one pair per decoder layer (docs/spec/model.md section 2).
 
 Classification runs on the mean of an instance's P point features: [Linear, LayerNorm, ReLU] x2,
 Linear -> K, bias initialised for a sigmoid prior of 0.01 (focal-loss convention). Regression runs

@@ -1,4 +1,4 @@
-"""One-level FPN neck (spec/MODEL.md section 2): 1x1 lateral conv, 3x3 output conv, no norm."""
+"""One-level FPN neck (docs/spec/model.md section 2): 1x1 lateral, 3x3 output conv, no norm."""
 
 from __future__ import annotations
 

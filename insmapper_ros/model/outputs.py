@@ -1,4 +1,4 @@
-"""Named model outputs (STYLE.md convention 7).
+"""Named model outputs (docs/style.md convention 7).
 
 Shape letters: B batch, Q instances (N_I), P points per instance (n_p), K classes.
 """

@@ -1,4 +1,4 @@
-"""Model output -> metre-space map elements in base_link (spec/MODEL.md section 2).
+"""Model output -> metre-space map elements in base_link (docs/spec/model.md section 2).
 
 Last layer only; sigmoid scores; the (Q x K) score matrix is flattened and its top-k taken
 (label = index mod K, instance = index div K), so an instance can appear with two labels as in

@@ -3,13 +3,13 @@
 Queries are ordered instance-major: query ``j = q * P + p`` is point ``p`` of instance ``q``.
 Each query is 2d wide: the first d channels are the positional part, the last d the content.
 
-Schemes (spec/MODEL.md 3.1):
+Schemes (docs/spec/model.md 3.1):
     ``basic``: Q*P independent embeddings (DETR).
     ``hierarchical``: instance (Q, 2d) + point (P, 2d) shared by all instances (MapTR).
     ``hybrid``: instance (Q, 2d) + point (Q*P, 2d), one distinct point query per point of every
         instance (InsMapper).
 
-Fusion (spec/MODEL.md 3.2), applied once before the decoder to the content part only; the
+Fusion (docs/spec/model.md 3.2), applied once before the decoder to the content part only; the
 positional part is returned unchanged **[our choice]**:
     ``none``: identity.
     ``mean``: add the instance mean of the content to each of its points.

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAG = ROOT / 'bags' / 'sample_nuscenes'
 NODE_NAME = 'insmapper_node'
 PRED_TOPIC = f'/{NODE_NAME}/map_elements'
-# Visualisation threshold of spec/MODEL.md section 2; the accuracy uses every prediction.
+# Visualisation threshold of docs/spec/model.md section 2; the accuracy uses every prediction.
 PNG_SCORE_THRESHOLD = 0.4
 
 

@@ -1,4 +1,4 @@
-"""``insmapper_node``: surround images in, vectorized map out (spec/ROS.md sections 2-3).
+"""``insmapper_node``: surround images in, vectorized map out (docs/spec/ros.md sections 2-3).
 
 The node is wiring plus short callbacks over ROS-free parts: :class:`~insmapper_ros.online.sync.
 Synchronizer` forms camera sets in the image callbacks, a

@@ -1,4 +1,4 @@
-"""The node's parameters: names, defaults, descriptions and validation (spec/ROS.md section 2).
+"""The node's parameters: names, defaults, descriptions, validation (docs/spec/ros.md section 2).
 
 ROS-free, so the table and the validator are unit-tested without a ROS graph. The node declares
 every entry of :data:`PARAMETERS` with its description and uses :func:`validate` as its on-set

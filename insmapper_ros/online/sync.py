@@ -1,4 +1,4 @@
-"""Approximate-time synchronisation of the surround cameras (spec/ROS.md section 3).
+"""Approximate-time synchronisation of the surround cameras (docs/spec/ros.md section 3).
 
 ROS-free: the node feeds it ``(camera, stamp_ns, message, receipt_ns)`` and gets complete sets
 back; the replay runs the same class over a bag to know which sets the node will form.

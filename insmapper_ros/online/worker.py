@@ -1,4 +1,4 @@
-"""A single inference worker with a one-slot, latest-wins queue (spec/ROS.md section 3).
+"""A single inference worker with a one-slot, latest-wins queue (docs/spec/ros.md section 3).
 
 ROS-free. Subscription callbacks call :meth:`LatestWinsWorker.submit`, which never blocks on
 inference: if an item is already waiting, the new one replaces it and the old one is counted as

@@ -7,7 +7,7 @@ polylines: ``seg_classes=1`` (every map element in one channel), lines drawn one
 channel per class. Not part of the InsMapper paper setting; never on for ``paper_r50``.
 
 Grid: cell (i, j) of the (X, Y) target covers base_link x in ``x_min + [i, i + 1) * cell_x``
-and y in ``y_min + [j, j + 1) * cell_y`` (the GKT BEV queries' cell centres, spec/MODEL.md 1).
+and y in ``y_min + [j, j + 1) * cell_y`` (the GKT BEV queries' cell centres, docs/spec/model.md 1).
 """
 
 from __future__ import annotations

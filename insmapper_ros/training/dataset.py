@@ -1,4 +1,4 @@
-"""Training / evaluation frames from bags, decoded once and cached (spec/DATA.md, last section).
+"""Training / evaluation frames from bags, decoded once and cached (docs/spec/data.md section 5).
 
 A :class:`BagDataset` reads each bag's synchronised camera sets (:func:`insmapper_ros.bags.
 read_frames`), its rig (camera_info + ``/tf_static``) and ground truth, decodes every JPEG

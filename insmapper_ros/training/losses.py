@@ -1,4 +1,4 @@
-"""Set-prediction losses with deep supervision (spec/MODEL.md section 5; MapTR's head losses).
+"""Set-prediction losses with deep supervision (docs/spec/model.md section 5; MapTR's head losses).
 
 Per decoder layer, after its own Hungarian matching:
 
@@ -51,7 +51,7 @@ class LossWeights:
     dir: float = 0.005
 
     def __post_init__(self) -> None:
-        """Reject zero or negative weights (no zero-weight terms, STYLE.md convention 7)."""
+        """Reject zero or negative weights (no zero-weight terms, docs/style.md convention 7)."""
         for name in ('cls', 'pts', 'dir'):
             value = getattr(self, name)
             if not value > 0:

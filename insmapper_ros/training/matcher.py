@@ -1,4 +1,4 @@
-"""Hungarian matching of predicted instances to GT (spec/MODEL.md section 5; MapTR's assigner).
+"""Hungarian matching of predictions to GT (docs/spec/model.md section 5, MapTR's assigner).
 
 Cost per (query, GT) = cls_weight * focal cost at the GT class
                      + pts_weight * L1 between the flattened normalised prediction (P * 2 values)

@@ -23,7 +23,7 @@ class Targets:
     Attributes:
         labels: (G,) int64 class ids.
         points_norm: (G, S, P, 2) float32, each instance's S equivalent orderings (x_norm,
-            y_norm) normalised over the BEV range (spec/MODEL.md section 1). Rows where
+            y_norm) normalised over the BEV range (docs/spec/model.md section 1). Rows where
             ``valid`` is False are padding and hold the normalised sentinel; they never win a
             match.
         valid: (G, S) bool, True for real orderings; every instance has at least one.

@@ -1,4 +1,4 @@
-"""Ground truth on hand-built maps with known answers (spec/MODEL.md section 4)."""
+"""Ground truth on hand-built maps with known answers (docs/spec/model.md section 4)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""A tiny two-camera scene bag in the converted-scene layout (spec/ROS.md section 4)."""
+"""A tiny two-camera scene bag in the converted-scene layout (docs/spec/ros.md section 4)."""
 
 from __future__ import annotations
 
