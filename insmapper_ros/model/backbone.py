@@ -1,10 +1,12 @@
-"""ResNet backbone with torchvision-compatible state-dict names, C5 output only.
+"""Image backbones: ResNet (C5 or C4 output) and the config switch :func:`build_backbone`.
+
+:func:`build_backbone` picks ResNet or EfficientNet-Lite0 (:mod:`.efficientnet`) from the config.
 
 Written here because torchvision is not a dependency; parameter and buffer names equal
 ``torchvision.models.resnet`` (``conv1``, ``bn1``, ``layer1.0.conv1``, ``layer1.0.downsample.0``
 ...) so ImageNet weights load with :func:`load_torchvision_weights`. The ``fc`` classifier is
-left out. Paper setting (spec/MODEL.md section 2): stage 1 and the stem frozen, every BatchNorm in
-eval mode (statistics and affine parameters fixed) also while the model trains.
+left out. Paper setting (docs/spec/model.md section 2): stage 1 and the stem frozen, every
+BatchNorm in eval mode (statistics and affine parameters fixed) also while the model trains.
 """
 
 from __future__ import annotations
@@ -12,6 +14,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from insmapper_ros.errors import ConfigError
+from insmapper_ros.model.config import BackboneConfig
+from insmapper_ros.model.efficientnet import EfficientNetLite0, load_imagenet_weights
 from insmapper_ros.model.state_dict import check_state_dict
 
 
@@ -74,18 +79,22 @@ _LAYOUTS: dict[int, tuple[type[nn.Module], tuple[int, int, int, int]]] = {
 
 
 class ResNet(nn.Module):
-    """ResNet returning the stride-32 C5 map.
+    """ResNet returning the stride-32 C5 map (or the stride-16 C4 map, without ``layer4``).
 
     Args:
         depth: 18, 34, 50 or 101.
+        out_stride: 32 (C5) or 16 (C4: ``layer4`` is not built).
         frozen_stages: the stem and this many stages get ``requires_grad = False`` and stay in
             eval mode.
         norm_eval: keep all BatchNorm layers in eval mode in :meth:`train`.
     """
 
-    def __init__(self, depth: int, frozen_stages: int = 1, norm_eval: bool = True) -> None:
+    def __init__(self, depth: int, frozen_stages: int = 1, norm_eval: bool = True,
+                 out_stride: int = 32) -> None:
         super().__init__()
         block, counts = _LAYOUTS[depth]
+        self.out_stride = out_stride
+        self.num_stages = 4 if out_stride == 32 else 3
         self.frozen_stages = frozen_stages
         self.norm_eval = norm_eval
         self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
@@ -93,7 +102,8 @@ class ResNet(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, 1)
         in_channels = 64
-        for index, (count, channels) in enumerate(zip(counts, (64, 128, 256, 512), strict=True)):
+        stages = zip(counts[:self.num_stages], (64, 128, 256, 512)[:self.num_stages], strict=True)
+        for index, (count, channels) in enumerate(stages):
             stride = 1 if index == 0 else 2
             blocks = []
             for i in range(count):
@@ -113,7 +123,8 @@ class ResNet(nn.Module):
         if self.frozen_stages < 0:
             return []
         stem = [self.conv1, self.bn1]
-        return stem + [getattr(self, f'layer{i}') for i in range(1, self.frozen_stages + 1)]
+        last = min(self.frozen_stages, self.num_stages)
+        return stem + [getattr(self, f'layer{i}') for i in range(1, last + 1)]
 
     def _freeze(self) -> None:
         for module in self._frozen_modules():
@@ -133,7 +144,7 @@ class ResNet(nn.Module):
         return self
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) normalised images -> (B, C5, H / 32, W / 32) features.
+        """(B, 3, H, W) normalised images -> (B, C, H / s, W / s) features (C5 or C4).
 
         The output is channels-last in memory (same values): the input is converted because the
         oneDNN CPU convolutions and the max-pool run about 1.4x faster that way (measured with
@@ -141,7 +152,7 @@ class ResNet(nn.Module):
         """
         x = images.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        for i in range(1, 5):
+        for i in range(1, self.num_stages + 1):
             x = getattr(self, f'layer{i}')(x)
         return x
 
@@ -155,3 +166,26 @@ def load_torchvision_weights(resnet: ResNet, state_dict: dict[str, torch.Tensor]
     state = {k: v for k, v in state_dict.items() if not k.startswith('fc.')}
     check_state_dict(resnet.state_dict(), state, 'ResNet weights')
     resnet.load_state_dict(state)
+
+
+def build_backbone(config: BackboneConfig) -> ResNet | EfficientNetLite0:
+    """The backbone a config names, with ``out_channels`` and ``out_stride`` attributes.
+
+    ImageNet weights are not loaded here (inference takes every weight from the checkpoint);
+    the trainer calls :func:`load_pretrained` for ``pretrained`` configs.
+    """
+    if config.name == 'efficientnet_lite0':
+        return EfficientNetLite0(config.out_stride, config.frozen_stages, config.norm_eval)
+    return ResNet(config.depth, config.frozen_stages, config.norm_eval, config.out_stride)
+
+
+def load_pretrained(backbone: nn.Module) -> None:
+    """Load ImageNet weights into a backbone built by :func:`build_backbone`.
+
+    Raises:
+        ConfigError: for a backbone with no offline ImageNet weights (ResNet), or a missing
+            weights package.
+    """
+    if not isinstance(backbone, EfficientNetLite0):
+        raise ConfigError(f'no offline ImageNet weights for {type(backbone).__name__}')
+    load_imagenet_weights(backbone)

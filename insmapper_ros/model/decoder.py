@@ -1,4 +1,4 @@
-"""Map decoder with iterative point refinement (spec/MODEL.md section 2 "decoder", 3.3).
+"""Map decoder with iterative point refinement (docs/spec/model.md section 2 "decoder", 3.3).
 
 Each layer (post-norm): self-attention over all Q*P queries -> deformable cross-attention on the
 BEV -> inner-instance feature aggregation -> FFN; the aggregation moves before the
@@ -31,14 +31,18 @@ class DecoderLayer(nn.Module):
         dropout: dropout.
         self_attn_heads: heads of the self-attention when they differ from ``num_heads``
             (MapTR-nano: 4 self-attention heads, 8 cross-attention heads); 0 = ``num_heads``.
+        self_attn_weight_dropout: apply ``dropout`` to the self-attention weights too (False:
+            PyTorch's fused attention kernel runs in training).
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, num_heads: int, num_points: int,
                  aggregation: FeatureAggregation | None, aggregation_before_cross: bool,
-                 dropout: float, self_attn_heads: int = 0) -> None:
+                 dropout: float, self_attn_heads: int = 0,
+                 self_attn_weight_dropout: bool = True) -> None:
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(embed_dims, self_attn_heads or num_heads,
-                                               dropout=dropout, batch_first=True)
+        self.self_attn = nn.MultiheadAttention(
+            embed_dims, self_attn_heads or num_heads,
+            dropout=dropout if self_attn_weight_dropout else 0.0, batch_first=True)
         self.self_dropout = nn.Dropout(dropout)
         self.norm_self = nn.LayerNorm(embed_dims)
         self.cross_attn = DeformableAttention(embed_dims, num_heads, num_points, dropout)

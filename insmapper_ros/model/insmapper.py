@@ -9,8 +9,8 @@ fusion ``none``, aggregation ``off``) and MapTR's encoder switches on (``view_tr
 Shape letters: B batch, N cameras, H/W padded input, h/w feature map, d embedding width,
 X/Y BEV cells along base_link x/y, Q instances, P points per instance, K classes.
 
-Data flow: images (B, N, 3, H, W) -> ResNet C5 -> one-level FPN (B, N, d, h, w) -> GKT view
-transformer (B, d, Y, X) -> queries (Q*P, 2d) -> inner-instance query fusion -> decoder layers
+Data flow: images (B, N, 3, H, W) -> backbone (C5 or C4) -> one-level FPN (B, N, d, h, w) -> GKT
+view transformer (B, d, Y, X) -> queries (Q*P, 2d) -> inner-instance query fusion -> decoder layers
 (each with its own classification and regression heads) -> :class:`ModelOutput`.
 
 With ``aux.one_to_many_groups`` = k > 0 and the module in training mode, the k*Q one-to-many
@@ -30,7 +30,7 @@ from torch import nn
 
 from insmapper_ros.errors import InputError
 from insmapper_ros.model.aggregation import FeatureAggregation
-from insmapper_ros.model.backbone import ResNet
+from insmapper_ros.model.backbone import build_backbone
 from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.decoder import DecoderLayer, MapDecoder
 from insmapper_ros.model.gkt import GKTViewTransformer
@@ -56,7 +56,7 @@ class InsMapper(nn.Module):
         one_to_many: optional one-to-many queries (run in training mode only).
     """
 
-    def __init__(self, config: ModelConfig, backbone: ResNet, neck: SingleLevelFPN,
+    def __init__(self, config: ModelConfig, backbone: nn.Module, neck: SingleLevelFPN,
                  view_transform: GKTViewTransformer, queries: QueryGenerator,
                  fusion: QueryFusion, decoder: MapDecoder, cls_heads: list[ClassificationHead],
                  bev_seg_head: BevSegmentationHead | None,
@@ -173,15 +173,14 @@ def build_model(config: ModelConfig) -> InsMapper:
     (k*Q*P, 2d) for the ``basic`` scheme, initialised without moving the global RNG.
     """
     d, vt, dec, q = config.embed_dims, config.view_transform, config.decoder, config.queries
-    backbone = ResNet(config.backbone.depth, config.backbone.frozen_stages,
-                      config.backbone.norm_eval)
+    backbone = build_backbone(config.backbone)
     neck = SingleLevelFPN(backbone.out_channels, d)
     view_transform = GKTViewTransformer(
         d, config.ffn_dims, vt.bev_x, vt.bev_y, config.bev_range_m, vt.pillar_heights_m,
         (vt.kernel_rows, vt.kernel_cols), vt.num_layers, config.input.num_cameras,
         vt.self_attn_heads, vt.self_attn_points, config.dropout,
         self_attention=vt.self_attention, sampling=vt.sampling, can_bus=vt.can_bus,
-        level_embed=vt.level_embed)
+        level_embed=vt.level_embed, feature_stride=backbone.out_stride)
     queries = QueryGenerator(q.scheme, q.num_instances, q.num_points, d)
     fusion = QueryFusion(q.fusion, q.num_points, d, dec.num_heads, q.fusion_ffn_hidden,
                          config.dropout)
@@ -193,7 +192,8 @@ def build_model(config: ModelConfig) -> InsMapper:
                                              dec.blocking_epsilon, config.dropout)
         layers.append(DecoderLayer(d, config.ffn_dims, dec.num_heads, dec.num_points,
                                    aggregation, dec.aggregation_position == 'before_cross',
-                                   config.dropout, dec.self_attn_heads))
+                                   config.dropout, dec.self_attn_heads,
+                                   dec.self_attn_weight_dropout))
     decoder = MapDecoder(layers, [RegressionHead(d) for _ in range(dec.num_layers)])
     cls_heads = [ClassificationHead(d, config.num_classes) for _ in range(dec.num_layers)]
     bev_seg = (BevSegmentationHead(d, config.aux.bev_seg_classes)

@@ -7,9 +7,9 @@ A training YAML (``insmapper_ros/config/train_*.yaml``) has two top-level keys::
     train:                  # TrainConfig fields; missing ones take the defaults below
       max_steps: 20000
 
-Defaults are MapTR-tiny's schedule (spec/MODEL.md section 5): AdamW lr 6e-4, weight decay 0.01,
-backbone lr x 0.1, 500-iteration linear warm-up from lr / 3, cosine to lr * 1e-3, grad clip 35,
-photometric distortion on.
+Defaults are MapTR-tiny's schedule (docs/spec/model.md section 5): AdamW lr 6e-4, weight decay
+0.01, backbone lr x 0.1, 500-iteration linear warm-up from lr / 3, cosine to lr * 1e-3, grad clip
+35, photometric distortion on.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class TrainConfig:
         grad_clip: max L2 norm of all gradients (35); 0 disables clipping.
         seed: seeds weights, sample order, augmentation and target permutations.
         precision: ``auto`` (bf16 autocast on CUDA when supported, else fp16; fp32 on CPU),
-            ``fp32``, ``bf16`` or ``fp16`` (CUDA only).
+            ``fp32``, ``bf16`` (CPU or CUDA) or ``fp16`` (CUDA only).
         photometric: photometric distortion of the training images (MapTR: on).
         grid_mask: GridMask (ratio 0.5, p 0.7, MapTR: on); off by default here: on our small
             CPU runs it slowed convergence more than it regularised.

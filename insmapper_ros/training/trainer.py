@@ -1,4 +1,4 @@
-"""The training loop (spec/MODEL.md section 5): AdamW, warm-up + cosine, deep supervision.
+"""The training loop (docs/spec/model.md section 5): AdamW, warm-up + cosine, deep supervision.
 
 Determinism: the weights come from ``torch.manual_seed(seed)``; the sample order of epoch ``e``
 from :class:`~torch.utils.data.DistributedSampler` with ``seed`` (``set_epoch(e)``); each
@@ -41,7 +41,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 
-from insmapper_ros.errors import CheckpointError, DataError, InsMapperError
+from insmapper_ros.errors import CheckpointError, ConfigError, DataError, InsMapperError
+from insmapper_ros.model.backbone import load_pretrained
 from insmapper_ros.model.checkpoint import code_revision, load_state, read_checkpoint
 from insmapper_ros.model.checkpoint import save_checkpoint as save_model
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
@@ -91,8 +92,21 @@ def _float_output(output: ModelOutput) -> ModelOutput:
 
 
 def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    if device.type != 'cuda' or precision == 'fp32':
+    """The autocast dtype of a training precision on a device (None: plain fp32).
+
+    ``auto`` is bf16 (or fp16 without bf16 support) on CUDA and fp32 on CPU, where bf16 steps
+    are faster only on some CPUs and cost accuracy (docs/training.md); ``bf16`` on a CPU is an
+    explicit choice.
+
+    Raises:
+        ConfigError: for ``fp16`` on a CPU (no fast CPU half-precision kernels).
+    """
+    if precision == 'fp32':
         return None
+    if device.type != 'cuda':
+        if precision == 'fp16':
+            raise ConfigError('train.precision = fp16 needs CUDA; use bf16 or fp32 on a CPU')
+        return torch.bfloat16 if precision == 'bf16' else None
     if precision == 'auto':
         return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
     return torch.bfloat16 if precision == 'bf16' else torch.float16
@@ -136,7 +150,10 @@ class Trainer:
         self.info = info if info is not None else DistInfo()
         self.show_progress = show_progress and self.info.is_main
         torch.manual_seed(train_config.seed)
-        self.model = wrap_model(build_model(model_config).train(), self.info)
+        model = build_model(model_config)
+        if model_config.backbone.pretrained:  # --resume and --init then replace these weights
+            load_pretrained(model.backbone)
+        self.model = wrap_model(model.train(), self.info)
         self.optimizer = build_optimizer(self.model, train_config)
         self.criterion = SetCriterion(bev_range=bev_range_of(model_config.bev_range_m))
         aux = model_config.aux
