@@ -6,6 +6,13 @@ change) happens inside, once; :meth:`Mapper.predict_raw` returns the raw :class:
 and :attr:`Mapper.last_timing` splits the time of the last call into preprocessing, model and
 decoding.
 
+BEV frame: a model whose ``config.bev_frame`` is not ``base_link`` (MapTR's, in the nuScenes
+LIDAR_TOP frame) runs in the frame given by :attr:`Mapper.base_from_bev` (default: the virtual
+nuScenes lidar pose, :mod:`insmapper_ros.model.bev_frame`); cameras are re-expressed in it before
+the projection and predictions are converted back, so :meth:`Mapper.predict` always returns
+``base_link``. can_bus: models with MapTR's can_bus MLP take an optional (18,) vector per call
+(None = zeros), single-frame-zeroed as MapTR does.
+
 Precision: ``fp32`` everywhere; ``bf16`` runs the model under ``torch.autocast`` (CPU or CUDA);
 ``fp16`` needs CUDA and is refused on CPU with a :class:`ConfigError` (CPU half-precision kernels
 are slow or missing).
@@ -23,10 +30,13 @@ import numpy as np
 import torch
 
 from insmapper_ros.errors import ConfigError
+from insmapper_ros.geometry import invert_transform
 from insmapper_ros.map_element import MapElement
+from insmapper_ros.model.bev_frame import default_base_from_bev, elements_to_base
 from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.insmapper import InsMapper, build_model
+from insmapper_ros.model.maptr_encoder import single_frame_can_bus
 from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
@@ -84,6 +94,27 @@ class Mapper:
         self._precision = precision
         self._model = model.to(self._device).eval()
         self.last_timing = Timing(0.0, 0.0, 0.0)
+        self.base_from_bev = default_base_from_bev(model.config.bev_frame)
+
+    @property
+    def base_from_bev(self) -> np.ndarray:
+        """(4, 4) ``base_link <- bev``, the frame the model's BEV is centred in."""
+        return self._base_from_bev
+
+    @base_from_bev.setter
+    def base_from_bev(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != (4, 4) or not np.all(np.isfinite(value)):
+            raise ConfigError(f'base_from_bev must be a finite 4x4 transform, got {value!r}')
+        if self.config.bev_frame == 'base_link' and not np.array_equal(value, np.eye(4)):
+            raise ConfigError('this model predicts in base_link; its BEV frame cannot move')
+        self._base_from_bev = value
+        self._bev_from_base = invert_transform(value)
+
+    @property
+    def uses_can_bus(self) -> bool:
+        """Whether the model has MapTR's can_bus MLP (then :meth:`predict` takes ``can_bus``)."""
+        return self.config.view_transform.can_bus
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = 'auto', precision: str = 'fp32',
@@ -130,27 +161,42 @@ class Mapper:
 
     def predict_raw(self, images: Sequence[np.ndarray],
                     intrinsics: Sequence[np.ndarray] | np.ndarray,
-                    base_from_optical: Sequence[np.ndarray] | np.ndarray) -> ModelOutput:
+                    base_from_optical: Sequence[np.ndarray] | np.ndarray,
+                    can_bus: np.ndarray | None = None) -> ModelOutput:
         """Run the network on one frame; returns the raw output (batch of 1, float32, CPU).
+
+        Points are normalised over ``config.bev_range_m`` in the BEV frame (base_link for our
+        presets, :attr:`base_from_bev` for MapTR's).
 
         Args:
             images: N RGB uint8 (h, w, 3) arrays, any size, in the model's camera order.
             intrinsics: N (3, 3) pixel intrinsics of those images.
             base_from_optical: N (4, 4) ``base_link <- optical`` transforms.
+            can_bus: (18,) MapTR can_bus vector (nuScenes layout, see
+                :mod:`insmapper_ros.model.maptr_encoder`) for models with the can_bus MLP;
+                None = zeros; ignored by other models.
 
         Raises:
             InputError: wrong camera count, image dtype or shape (naming the camera index).
             CalibrationError: invalid intrinsics or extrinsics (naming the camera index).
         """
         start = time.perf_counter()
+        if self.config.bev_frame != 'base_link':
+            # bev <- optical = bev <- base @ base <- optical, per camera
+            base_from_optical = [self._bev_from_base @ np.asarray(t, dtype=np.float64)
+                                 for t in base_from_optical]
         image_tensor, projections = preprocess_frame(images, intrinsics, base_from_optical,
                                                      self.config.input)
         image_tensor = image_tensor[None].to(self._device, non_blocking=True)
         projections = projections[None].to(self._device, non_blocking=True)
+        bus = None
+        if self.uses_can_bus:
+            seen = single_frame_can_bus(np.zeros(18) if can_bus is None else can_bus)
+            bus = torch.tensor(seen[None], dtype=torch.float32, device=self._device)
         self._sync()
         model_start = time.perf_counter()
         with torch.inference_mode(), self._autocast():
-            output = self._model(image_tensor, projections)
+            output = self._model(image_tensor, projections, bus)
         output = _to_float_cpu(output)
         model_end = time.perf_counter()
         self.last_timing = Timing((model_start - start) * 1e3, (model_end - model_start) * 1e3,
@@ -160,7 +206,8 @@ class Mapper:
     def predict(self, images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
                 base_from_optical: Sequence[np.ndarray] | np.ndarray,
                 score_threshold: float | None = None,
-                max_elements: int | None = None) -> list[MapElement]:
+                max_elements: int | None = None,
+                can_bus: np.ndarray | None = None) -> list[MapElement]:
         """Map elements in ``base_link`` for one frame, sorted by descending score.
 
         Args:
@@ -169,15 +216,19 @@ class Mapper:
             base_from_optical: N (4, 4) ``base_link <- optical`` transforms.
             score_threshold: keep elements scoring at least this; None keeps the whole top-k.
             max_elements: top-k size (default 50).
+            can_bus: (18,) can_bus vector for models with the can_bus MLP (see
+                :meth:`predict_raw`).
 
         Raises:
             InputError: invalid images, camera count, threshold or ``max_elements``.
             CalibrationError: invalid intrinsics or extrinsics.
         """
-        output = self.predict_raw(images, intrinsics, base_from_optical)
+        output = self.predict_raw(images, intrinsics, base_from_optical, can_bus)
         start = time.perf_counter()
         elements = postprocess(output, bev_range_of(self.config.bev_range_m), score_threshold,
                                max_elements)[0]
+        if self.config.bev_frame != 'base_link':
+            elements = elements_to_base(elements, self._base_from_bev)
         self.last_timing = Timing(self.last_timing.preprocess_ms, self.last_timing.model_ms,
                                   (time.perf_counter() - start) * 1e3)
         return elements

@@ -6,6 +6,15 @@ ImageNet-normalised and padded with zeros (in normalised space, as MapTR pads af
 at the bottom/right to the network input H x W. The intrinsics scale with the resize
 (``fx, cx`` by the width ratio, ``fy, cy`` by the height ratio, MapTR's convention). The projection
 ``base_link -> input pixels`` is ``[[K', 0], [0, 1]] @ inv(base_from_optical)``.
+
+``input.resize = 'fixed_scale'`` is MapTR's test pipeline instead (``NormalizeMultiviewImage``,
+``RandomScaleImageMultiViewImage(scales=[s])``, ``PadMultiViewImage(size_divisor=32)``): the
+image is normalised first (float32, ``(x - mean) * (1 / std)`` as mmcv's ``imnormalize``), then
+resized bilinearly to ``int(w * s) x int(h * s)`` (mmcv's ``imresize``, cv2 INTER_LINEAR on
+float32), then zero-padded bottom/right to multiples of 32; the projection is
+``diag(s, s, 1, 1) @ [[K, 0], [0, 1]] @ inv(bev_from_optical)``, i.e. MapTR's ``lidar2img``
+scaled by exactly ``s``. All cameras must share one resolution (MapTR normalises every camera's
+pixels by camera 0's padded size).
 """
 
 from __future__ import annotations
@@ -101,6 +110,8 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
     """
     ks, extrinsics = validate_frame(images, intrinsics, base_from_optical,
                                     input_config.num_cameras)
+    if input_config.resize == 'fixed_scale':
+        return _fixed_scale(images, ks, extrinsics, input_config)
     height, width = input_config.height, input_config.width
     mean = np.asarray(input_config.mean, dtype=np.float32)
     inv_std = 1.0 / np.asarray(input_config.std, dtype=np.float32)
@@ -119,3 +130,35 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
         scaled_k[i, 1] *= new_h / h
     projections = projection_matrices(scaled_k, extrinsics).astype(np.float32)
     return torch.from_numpy(out), torch.from_numpy(projections)
+
+
+def fixed_scale_size(height: int, width: int, input_config: InputConfig) -> tuple[int, int, int,
+                                                                                   int]:
+    """(h', w', H_pad, W_pad) of MapTR's fixed-scale resize and padding for an h x w image."""
+    scale, div = input_config.scale, input_config.pad_divisor
+    new_h, new_w = int(height * scale), int(width * scale)
+    return new_h, new_w, -(-new_h // div) * div, -(-new_w // div) * div
+
+
+def _fixed_scale(images: Sequence[np.ndarray], ks: np.ndarray, extrinsics: np.ndarray,
+                 input_config: InputConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """MapTR's test-time preprocessing (module docstring); inputs already validated."""
+    sizes = {image.shape[:2] for image in images}
+    if len(sizes) != 1:
+        raise InputError(f'input.resize = fixed_scale needs one resolution for all cameras, '
+                         f'got {[image.shape[:2] for image in images]}')
+    height, width = sizes.pop()
+    new_h, new_w, pad_h, pad_w = fixed_scale_size(height, width, input_config)
+    if min(new_h, new_w) < 1:
+        raise InputError(f'image {height}x{width} scaled by {input_config.scale} is empty')
+    mean = np.asarray(input_config.mean, dtype=np.float32)
+    inv_std = (1.0 / np.asarray(input_config.std, dtype=np.float64)).astype(np.float32)
+    out = np.zeros((len(images), 3, pad_h, pad_w), dtype=np.float32)
+    for i, image in enumerate(images):
+        normalised = (image.astype(np.float32) - mean) * inv_std  # (h, w, 3)
+        resized = normalised if (new_h, new_w) == (height, width) else cv2.resize(
+            normalised, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+        out[i, :, :new_h, :new_w] = resized.transpose(2, 0, 1)
+    scale = np.diag([input_config.scale, input_config.scale, 1.0, 1.0])
+    projections = scale @ projection_matrices(ks, extrinsics)  # (4, 4) @ (N, 4, 4)
+    return torch.from_numpy(out), torch.from_numpy(projections.astype(np.float32))
