@@ -15,7 +15,7 @@ from torch import nn
 
 from insmapper_ros.model.aggregation import FeatureAggregation
 from insmapper_ros.model.deformable_attention import DeformableAttention
-from insmapper_ros.model.heads import RegressionHead, inverse_sigmoid
+from insmapper_ros.model.heads import RegressionHead, full_precision, inverse_sigmoid
 
 
 class DecoderLayer(nn.Module):
@@ -118,7 +118,9 @@ class MapDecoder(nn.Module):
         features, points = [], []
         for layer, reg_head in zip(self.layers, self.reg_heads, strict=True):
             content = layer(content, query_pos, bev, bev_shape, reference_points)
-            new_points = (reg_head(content) + inverse_sigmoid(reference_points)).sigmoid()
+            with full_precision(content):  # float32 under autocast (see heads.py)
+                new_points = (reg_head(content)
+                              + inverse_sigmoid(reference_points.float())).sigmoid()
             features.append(content)
             points.append(new_points)
             reference_points = new_points.detach()

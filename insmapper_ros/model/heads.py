@@ -3,11 +3,17 @@
 Classification runs on the mean of an instance's P point features: [Linear, LayerNorm, ReLU] x2,
 Linear -> K, bias initialised for a sigmoid prior of 0.01 (focal-loss convention). Regression runs
 per point: [Linear, ReLU] x2, Linear -> 2, an offset in inverse-sigmoid space.
+
+Both heads run in float32 under autocast (:func:`full_precision`): in bf16 (8-bit mantissa) the
+refined points ``sigmoid(offset + inverse_sigmoid(reference))`` step in units of 1/256 of the BEV
+near 0.5, consecutive points of a line coincide and the direction loss on a zero-length segment
+blew the gradient norm up from 58 to 97,636 on one batch (docs/training.md, "Precision").
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import AbstractContextManager
 
 import torch
 from torch import nn
@@ -25,8 +31,9 @@ class ClassificationHead(nn.Module):
         nn.init.constant_(self.layers[-1].bias, -math.log((1.0 - prior) / prior))
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(B, Q, d) -> (B, Q, K)."""
-        return self.layers(features)
+        """(B, Q, d) -> (B, Q, K) float32 logits."""
+        with full_precision(features):
+            return self.layers(features.float())
 
 
 class RegressionHead(nn.Module):
@@ -40,8 +47,9 @@ class RegressionHead(nn.Module):
             nn.Linear(embed_dims, 2))
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(B, L, d) -> (B, L, 2)."""
-        return self.layers(features)
+        """(B, L, d) -> (B, L, 2) float32 offsets."""
+        with full_precision(features):
+            return self.layers(features.float())
 
 
 class BevSegmentationHead(nn.Module):
@@ -61,3 +69,11 @@ def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Inverse of the sigmoid, clamped as in Deformable-DETR."""
     x = x.clamp(0.0, 1.0)
     return torch.log(x.clamp(min=eps) / (1.0 - x).clamp(min=eps))
+
+
+def full_precision(like: torch.Tensor) -> AbstractContextManager:
+    """Autocast off on ``like``'s device: the enclosed ops run in their inputs' dtype.
+
+    Cast the inputs with ``.float()`` inside; outside autocast this changes nothing.
+    """
+    return torch.autocast(like.device.type, enabled=False)

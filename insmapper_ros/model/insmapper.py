@@ -34,7 +34,12 @@ from insmapper_ros.model.backbone import build_backbone
 from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.decoder import DecoderLayer, MapDecoder
 from insmapper_ros.model.gkt import GKTViewTransformer
-from insmapper_ros.model.heads import BevSegmentationHead, ClassificationHead, RegressionHead
+from insmapper_ros.model.heads import (
+    BevSegmentationHead,
+    ClassificationHead,
+    RegressionHead,
+    full_precision,
+)
 from insmapper_ros.model.neck import SingleLevelFPN
 from insmapper_ros.model.outputs import (
     ONE_TO_MANY_LOGITS,
@@ -152,7 +157,8 @@ class InsMapper(nn.Module):
         query = queries.to(bev_tokens.dtype)[None].expand(batch, -1, -1)  # (B, Q'*P, 2d)
         query_pos, content = query[..., :dims], query[..., dims:]
         content = self.fusion(query_pos, content)
-        reference = self.reference_points(query_pos).sigmoid()  # (B, Q'*P, 2)
+        with full_precision(query_pos):  # the points stay float32 under autocast (heads.py)
+            reference = self.reference_points(query_pos.float()).sigmoid()  # (B, Q'*P, 2)
         layer_features, layer_points = self.decoder(content, query_pos, bev_tokens, bev_shape,
                                                     reference)
         layers = []
