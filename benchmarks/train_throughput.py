@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from insmapper_ros.training.cli import expand_bags
+    from insmapper_ros.bags import expand_bags
     from insmapper_ros.training.config import load_train_config
     from insmapper_ros.training.dataset import BagDataset
     from insmapper_ros.training.distributed import init_distributed

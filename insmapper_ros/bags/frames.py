@@ -27,7 +27,26 @@ from insmapper_ros.errors import CalibrationError, DataError
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
 
-__all__ = ['BagFrame', 'read_frames', 'read_ground_truth', 'read_rig']
+__all__ = ['BagFrame', 'expand_bags', 'read_frames', 'read_ground_truth', 'read_rig']
+
+
+def expand_bags(paths: Iterable[Path]) -> list[Path]:
+    """Bag directories (with ``metadata.yaml``) as given, folders of bags expanded (sorted).
+
+    Raises:
+        DataError: for a path that is neither a bag nor a folder holding bags.
+    """
+    out: list[Path] = []
+    for path in paths:
+        if (path / 'metadata.yaml').is_file():
+            out.append(path)
+            continue
+        inner = sorted(p.parent for p in path.glob('*/metadata.yaml')) if path.is_dir() else []
+        if not inner:
+            raise DataError(f'{str(path)!r} is neither a bag (metadata.yaml) nor a folder of bags')
+        out.extend(inner)
+    return out
+
 
 def _stamp_ns(msg: Any) -> int:
     from msg_conversions.time import stamp_to_ns

@@ -11,7 +11,8 @@ Two sources of predictions:
   GT stamp in ``[p - window, p + window]``, each GT at most once. GT frames without a
   prediction are scored with no predictions (a dropped frame costs recall).
 - ``--checkpoint CKPT``: run the model over the ``--gt`` bags' frames (decoded and cached as for
-  training, :class:`~insmapper_ros.training.dataset.BagDataset`).
+  training, :class:`~insmapper_ros.bags.frame_cache.FrameCache`;
+  :func:`~insmapper_ros.evaluation.predict.predict_dataset`).
 
 Prints a table (:func:`~insmapper_ros.evaluation.report.format_table`) and, with ``--json``,
 writes the results file (:func:`~insmapper_ros.evaluation.report.write_json`).
@@ -139,28 +140,28 @@ def _frames_from_predictions(args: argparse.Namespace, gt_bags: list[Path]):
 def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
     import torch
 
+    from insmapper_ros.bags.frame_cache import FrameCache
+    from insmapper_ros.evaluation.predict import predict_dataset
     from insmapper_ros.model.checkpoint import load_model
     from insmapper_ros.model.mapper import resolve_device
-    from insmapper_ros.training.dataset import BagDataset
-    from insmapper_ros.training.validate import predict_dataset
 
     if args.threads:
         torch.set_num_threads(args.threads)
     model = load_model(args.checkpoint)
     device = resolve_device(args.device)
-    dataset = BagDataset(gt_bags, model.config, args.cache_dir)
-    preds = predict_dataset(model.to(device), dataset, device, args.batch_size)
-    pairs = [(list(dataset.frame(i).ground_truth), p) for i, p in enumerate(preds)]
-    return pairs, {'gt_frames': len(dataset), 'checkpoint': str(args.checkpoint),
+    frames = FrameCache(gt_bags, model.config, args.cache_dir)
+    preds = predict_dataset(model.to(device), frames, device, args.batch_size)
+    pairs = [(list(frames.frame(i).ground_truth), p) for i, p in enumerate(preds)]
+    return pairs, {'gt_frames': len(frames), 'checkpoint': str(args.checkpoint),
                    'preset': model.config.preset}
 
 
 def main(argv: list[str] | None = None) -> int:
     """Evaluate; returns 0 on success, 1 on an error (printed)."""
+    from insmapper_ros.bags import expand_bags
     from insmapper_ros.evaluation.chamfer_ap import evaluate, frame_from_elements
     from insmapper_ros.evaluation.report import format_table, write_json
     from insmapper_ros.evaluation.topo import evaluate_topo
-    from insmapper_ros.training.cli import expand_bags
 
     args = build_parser().parse_args(argv)
     try:

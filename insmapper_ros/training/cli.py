@@ -18,27 +18,8 @@ import signal
 import sys
 from pathlib import Path
 
+from insmapper_ros.bags.frames import expand_bags
 from insmapper_ros.errors import InsMapperError
-
-
-def expand_bags(paths: list[Path]) -> list[Path]:
-    """Bag directories (with ``metadata.yaml``) as given, folders of bags expanded (sorted).
-
-    Raises:
-        DataError: for a path that is neither a bag nor a folder holding bags.
-    """
-    from insmapper_ros.errors import DataError
-
-    out: list[Path] = []
-    for path in paths:
-        if (path / 'metadata.yaml').is_file():
-            out.append(path)
-            continue
-        inner = sorted(p.parent for p in path.glob('*/metadata.yaml')) if path.is_dir() else []
-        if not inner:
-            raise DataError(f'{str(path)!r} is neither a bag (metadata.yaml) nor a folder of bags')
-        out.extend(inner)
-    return out
 
 
 def _interrupt(signum: int, frame: object) -> None:
