@@ -16,6 +16,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'node': ('insmapper_ros.node.main', 'run the ROS 2 node (same as insmapper_node)'),
     'replay': ('insmapper_ros.node.replay', 'publish a bag over ROS 2, paced or in lockstep'),
     'record': ('insmapper_ros.node.record', "record the node's outputs to an MCAP bag"),
+    'bag-recover': ('insmapper_ros.bags.recover',
+                    'repair a bag left by a killed writer (summary, metadata.yaml)'),
     'eval': ('insmapper_ros.evaluation.cli', 'Chamfer AP / mAP / TOPO of predictions vs GT'),
     'train': ('insmapper_ros.training.cli', 'train a model on bags'),
     'convert-nuscenes': ('insmapper_ros.convert.convert_nuscenes',

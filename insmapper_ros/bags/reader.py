@@ -53,6 +53,9 @@ def open_reader(bag: str | Path) -> Reader:
     path = Path(bag)
     if not path.exists():
         raise DataError(f'bag {str(path)!r} does not exist')
+    if path.is_dir() and not (path / 'metadata.yaml').exists() and any(path.glob('*.mcap')):
+        raise DataError(f'bag {str(path)!r} has no metadata.yaml (its writer did not finish); '
+                        f'repair it with: insmapper bag-recover {path}')
     try:
         reader = Reader(path)
         reader.open()
@@ -82,7 +85,8 @@ def raw_messages(reader: Reader, bag: str | Path,
         for conn, log_time, raw in reader.messages(connections=conns):
             yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
     except ReaderError as err:
-        raise DataError(f'bag {str(bag)!r} is malformed: {err}') from err
+        raise DataError(f'bag {str(bag)!r} is malformed: {err} (insmapper bag-recover '
+                        f'{bag} keeps the intact chunks)') from err
 
 
 def decoded_messages(reader: Reader, bag: str | Path, topics: Iterable[str] | None,

@@ -1,15 +1,26 @@
 """Writing rosbag2 (MCAP) bags that record each topic's offered QoS.
 
-Bags are rosbag2 directories (``metadata.yaml`` + ``<name>.mcap``) written with ``rosbags``
-(``Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)``) and messages from the shared
-Jazzy typestore (``msg_conversions.types.rosbags_types()``). Every topic records the QoS profile
-its publisher offers, so a player replays ``/tf_static`` reliable + transient local
-(:data:`QOS_PROFILES`).
+Bags are rosbag2 directories (``metadata.yaml`` + ``<name>.mcap``) written with ``rosbags``'
+rosbag2 ``Writer`` (version 9) over a chunked, checksummed MCAP storage
+(:mod:`insmapper_ros.bags.mcap_storage`), with messages from the shared Jazzy typestore
+(``msg_conversions.types.rosbags_types()``). Every topic records the QoS profile its publisher
+offers, so a player replays ``/tf_static`` reliable + transient local (:data:`QOS_PROFILES`).
+
+Two ways to fail safely:
+
+- ``atomic=True`` (the default, for tools that produce a finished bag): the bag is written under
+  a hidden temporary name next to ``path`` and renamed into place by :meth:`BagWriter.close`; an
+  existing bag at ``path`` is replaced only then, and an exception inside the ``with`` block
+  discards the partial bag, so nothing half-written ever sits under the final name;
+- ``atomic=False`` (the recorder): the bag is written in place and flushed every
+  ``flush_period_s``; a killed process leaves a bag ``insmapper bag-recover`` repairs.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +32,9 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
 
+from insmapper_ros.bags.mcap_storage import ChunkedWriter
 from insmapper_ros.bags.reader import default_types
 from insmapper_ros.errors import ConfigError, DataError
 
@@ -54,23 +66,40 @@ class BagWriter:
         path: bag directory to create.
         types: a ``msg_conversions`` rosbags types object (default: the shared Jazzy store
             with ``insmapper_msgs``).
-        overwrite: remove an existing directory at ``path`` first.
+        overwrite: replace an existing directory at ``path`` (atomic: once the new bag is
+            complete; in place: at once).
+        atomic: write under a temporary name and rename on close (see the module docstring).
+        flush_period_s: put the chunk in progress on disk when a write comes this long after
+            the last flush (0: only when a chunk fills); :meth:`flush` does it on demand.
 
     Raises:
         DataError: when ``path`` exists and ``overwrite`` is False.
     """
 
     def __init__(self, path: str | Path, types: Any | None = None,
-                 overwrite: bool = False) -> None:
+                 overwrite: bool = False, atomic: bool = True,
+                 flush_period_s: float = 1.0) -> None:
         self.path = Path(path)
         self.types = default_types(types)
-        if self.path.exists():
-            if not overwrite:
-                raise DataError(f'bag {str(self.path)!r} already exists (pass overwrite)')
-            shutil.rmtree(self.path)
+        self._overwrite = overwrite
+        if self.path.exists() and not overwrite:
+            raise DataError(f'bag {str(self.path)!r} already exists (pass overwrite)')
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
+        if atomic:
+            self._write_path = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
+            shutil.rmtree(self._write_path, ignore_errors=True)
+        else:
+            if self.path.exists():
+                shutil.rmtree(self.path)
+            self._write_path = self.path
+        self._writer: ChunkedWriter | None = ChunkedWriter(
+            self._write_path, file_name=f'{self.path.name}.mcap')
+        try:
+            self._writer.open()
+        except (OSError, WriterError) as err:
+            raise DataError(f'cannot create bag {str(self.path)!r}: {err}') from err
+        self._flush_period_ns = round(flush_period_s * 1e9)
+        self._last_flush_ns = time.monotonic_ns()
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
 
@@ -87,7 +116,7 @@ class BagWriter:
             raise ConfigError(f'unknown QoS profile {qos!r}; known: {sorted(QOS_PROFILES)}')
         if topic in self._connections:
             raise DataError(f'topic {topic!r} added twice to bag {str(self.path)!r}')
-        self._connections[topic] = self._writer.add_connection(
+        self._connections[topic] = self._open_writer().add_connection(
             topic, msgtype, typestore=self.types.typestore,
             offered_qos_profiles=[QOS_PROFILES[qos]])
         self.counts[topic] = 0
@@ -100,8 +129,21 @@ class BagWriter:
 
     def write_serialized(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """Write already serialised CDR bytes at bag log time ``log_time_ns``."""
-        self._writer.write(self._connection(topic), int(log_time_ns), data)
+        self._open_writer().write(self._connection(topic), int(log_time_ns), data)
         self.counts[topic] += 1
+        if self._flush_period_ns and (time.monotonic_ns() - self._last_flush_ns
+                                      >= self._flush_period_ns):
+            self.flush()
+
+    def flush(self) -> None:
+        """Put every message written so far on disk as a complete, checksummed chunk."""
+        self._open_writer().flush()
+        self._last_flush_ns = time.monotonic_ns()
+
+    def _open_writer(self) -> ChunkedWriter:
+        if self._writer is None:
+            raise DataError(f'bag {str(self.path)!r} is closed')
+        return self._writer
 
     def _connection(self, topic: str) -> Any:
         try:
@@ -110,13 +152,46 @@ class BagWriter:
             raise DataError(f'topic {topic!r} was not added to bag {str(self.path)!r}') from None
 
     def close(self) -> None:
-        """Finish the bag (writes the MCAP summary and ``metadata.yaml``)."""
+        """Finish the bag (MCAP summary and ``metadata.yaml``); an atomic bag moves into place.
+
+        Raises:
+            DataError: when an atomic bag's ``path`` appeared meanwhile and ``overwrite`` is
+                False (the finished bag is left at its temporary name, which the message gives).
+        """
+        if self._writer is None:
+            return
+        self._writer.close()
+        self._writer = None
+        if self._write_path != self.path:
+            self._move_into_place()
+
+    def discard(self) -> None:
+        """Abandon an atomic bag (its temporary files are removed); close an in-place one."""
+        if self._write_path == self.path:
+            self.close()
+            return
         if self._writer is not None:
-            self._writer.close()
+            self._writer.abort()
             self._writer = None
+        shutil.rmtree(self._write_path, ignore_errors=True)
+
+    def _move_into_place(self) -> None:
+        old = None
+        if self.path.exists():
+            if not self._overwrite:
+                raise DataError(f'bag {str(self.path)!r} appeared while writing; the new bag '
+                                f'is at {str(self._write_path)!r}')
+            old = self.path.parent / f'.{self.path.name}.old-{os.getpid()}'
+            self.path.rename(old)
+        self._write_path.rename(self.path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is not None:
+            self.discard()
+        else:
+            self.close()

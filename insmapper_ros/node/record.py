@@ -4,6 +4,12 @@ Subscribes to ``/<node>/map_elements``, ``/<node>/markers`` and ``/diagnostics``
 (serialized) subscriptions and writes the CDR bytes unchanged through
 :class:`insmapper_ros.bags.BagWriter`; the log time is the recorder's clock at receipt (sim time
 under ``use_sim_time``, which the replay uses so the outputs share the input bag's timeline).
+
+``insmapper record`` writes the bag in place and puts what it received on disk every
+``--flush-period-s`` (a steady-clock timer, so a quiet topic is flushed too): a ``kill -9``
+loses at most that last period, and ``insmapper bag-recover OUT`` makes the rest readable. The
+replay's ``--record`` writes atomically instead (:class:`Recorder` ``atomic=True``): a replay
+that fails leaves no partial recording under the final name.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import threading
 from pathlib import Path
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -43,6 +50,10 @@ class Recorder(Node):
         topics: topic -> message type.
         overwrite: replace an existing bag.
         use_sim_time: stamp log times with ``/clock``.
+        atomic: write under a temporary name, moved into place by :meth:`close` and removed
+            by :meth:`discard` (``BagWriter(atomic=True)``); False writes in place.
+        flush_period_s: how often what was received goes to disk (steady clock; 0: only
+            when a chunk fills).
         **kwargs: passed to :class:`rclpy.node.Node` (e.g. ``context``).
 
     Raises:
@@ -50,10 +61,12 @@ class Recorder(Node):
     """
 
     def __init__(self, path: str | Path, topics: dict[str, str], overwrite: bool = False,
-                 use_sim_time: bool = False, **kwargs) -> None:
+                 use_sim_time: bool = False, atomic: bool = True, flush_period_s: float = 1.0,
+                 **kwargs) -> None:
         super().__init__('insmapper_recorder', parameter_overrides=[
             Parameter('use_sim_time', value=use_sim_time)], **kwargs)
-        self._writer = BagWriter(path, overwrite=overwrite)
+        self._writer: BagWriter | None = BagWriter(path, overwrite=overwrite, atomic=atomic,
+                                                   flush_period_s=flush_period_s)
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         types = rclpy_types()
@@ -63,6 +76,9 @@ class Recorder(Node):
             self.counts[topic] = 0
             self.create_subscription(types.msg(msgtype), topic, self._callback(topic), qos,
                                      raw=True)
+        if flush_period_s > 0:
+            self.create_timer(flush_period_s, self._flush,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _callback(self, topic: str):
         def callback(data: bytes) -> None:
@@ -74,11 +90,23 @@ class Recorder(Node):
                 self.counts[topic] += 1
         return callback
 
+    def _flush(self) -> None:
+        with self._lock:
+            if self._writer is not None:
+                self._writer.flush()
+
     def close(self) -> None:
-        """Finish the bag; later messages are ignored."""
+        """Finish the bag (an atomic one moves into place); later messages are ignored."""
         with self._lock:
             if self._writer is not None:
                 self._writer.close()
+                self._writer = None
+
+    def discard(self) -> None:
+        """Abandon the recording: an atomic bag is removed, an in-place one is finished."""
+        with self._lock:
+            if self._writer is not None:
+                self._writer.discard()
                 self._writer = None
 
 
@@ -88,6 +116,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--node-name', default=DEFAULT_NODE, help='name of the mapper node')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     parser.add_argument('--use-sim-time', action='store_true', help='log times from /clock')
+    parser.add_argument('--flush-period-s', type=float, default=1.0,
+                        help='put what was received on disk this often (default 1.0); a kill '
+                             'loses at most this much')
     return parser
 
 
@@ -99,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()  # shut down explicitly, as in node.main
     try:
         recorder = Recorder(args.out, output_topics(args.node_name), args.overwrite,
-                            args.use_sim_time)
+                            args.use_sim_time, atomic=False,
+                            flush_period_s=args.flush_period_s)
         recorder.get_logger().info(f'recording {sorted(recorder.counts)} to {args.out}')
         executor.add_node(recorder)
         executor.spin()
