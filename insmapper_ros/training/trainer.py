@@ -32,6 +32,7 @@ import csv
 import json
 import sys
 import time
+from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,46 @@ from insmapper_ros.training.schedule import build_optimizer, set_lr
 
 # State-dict prefixes of the optional convergence aids, which --init may add or drop.
 AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.')
+# --init across configs: the sections that may differ, and the tensors that must fit regardless
+INIT_MODULE_SECTIONS = ('preset', 'num_classes', 'queries', 'decoder', 'aux')
+IMAGE_PATHWAY_PREFIXES = ('backbone.', 'neck.', 'view_transform.')
+# backbone fields that change how it trains, not its tensors
+_TRAINING_ONLY_BACKBONE = ('frozen_stages', 'norm_eval', 'pretrained')
+
+
+@dataclass(frozen=True)
+class InitReport:
+    """What :meth:`Trainer.init_weights` did with a checkpoint's tensors.
+
+    Attributes:
+        taken: this model's tensors loaded from the checkpoint.
+        fresh: this model's tensors the checkpoint could not give (new modules, other shapes).
+        unused: the checkpoint's tensors this model has no place for.
+    """
+
+    taken: tuple[str, ...]
+    fresh: tuple[str, ...]
+    unused: tuple[str, ...]
+
+
+def _init_view(config: ModelConfig) -> dict:
+    """The config as --init compares it: without the backbone's training-only switches."""
+    view = config_to_dict(config)
+    view['backbone'] = {k: v for k, v in view['backbone'].items()
+                        if k not in _TRAINING_ONLY_BACKBONE}
+    return view
+
+
+def _module_summary(names: Sequence[str]) -> str:
+    """``decoder.layers.0.aggregation.* (12), cls_heads.1.* (2)``: tensors grouped by module."""
+    if not names:
+        return 'none'
+    groups: dict[str, int] = {}
+    for name in names:
+        parts = name.split('.')
+        key = '.'.join(parts[:3] if len(parts) > 3 else parts[:-1])
+        groups[key] = groups.get(key, 0) + 1
+    return ', '.join(f'{k}.* ({n})' for k, n in groups.items())
 
 
 class NonFiniteLossError(InsMapperError):
@@ -239,36 +280,64 @@ class Trainer:
             torch.cuda.set_rng_state_all(state['cuda_rng'])
         self.step = int(state['step'])
 
-    def init_weights(self, checkpoint: Path) -> None:
+    def init_weights(self, checkpoint: Path) -> InitReport:
         """Start from the weights of a model checkpoint (fine-tuning, a second phase).
 
         Only the weights are taken: optimizer, step and schedule start afresh (step 0, with
-        warm-up), unlike :meth:`load`. The configs must be equal except for ``aux`` (the
-        convergence aids): the aids' own tensors (``one_to_many.*``, ``bev_seg_head.*``) keep
-        their fresh initialisation when the checkpoint lacks them and are dropped when this
-        model has none; every other tensor must be there with its shape.
+        warm-up), unlike :meth:`load`. Two cases:
+
+        - The configs are equal except for ``aux`` (the convergence aids): the aids' own tensors
+          (``one_to_many.*``, ``bev_seg_head.*``) keep their fresh initialisation when the
+          checkpoint lacks them and are dropped when this model has none; every other tensor
+          must be there with its shape.
+        - The configs differ in the query, decoder and head sections only (:data:`INIT_MODULE_
+          SECTIONS`; e.g. an imported MapTR checkpoint into InsMapper with its inner-instance
+          modules on, or another class count): the image pathway (input, backbone, neck, view
+          transform) must match exactly and fit tensor for tensor; every other tensor is taken
+          where name and shape fit, the rest starts fresh. The report names both lists.
+
+        Returns:
+            which tensors were taken, which start fresh and which were left unused.
 
         Raises:
-            CheckpointError: an unreadable checkpoint, one of another model config (outside
-                ``aux``), or tensors that do not fit.
+            CheckpointError: an unreadable checkpoint, one of another image pathway or other
+                config (outside the sections above), or tensors that do not fit.
         """
         stored = read_checkpoint(checkpoint)
-        mine, theirs = config_to_dict(self.model_config), config_to_dict(stored.config)
+        mine, theirs = _init_view(self.model_config), _init_view(stored.config)
         differing = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-        if set(differing) - {'aux'}:
+        outside = set(differing) - set(INIT_MODULE_SECTIONS)
+        if outside:
             raise CheckpointError(
                 f'{checkpoint} was written for another model config (differs in '
-                f'{", ".join(differing)}); --init needs the same config (aux may differ)')
+                f'{", ".join(differing)}); --init needs the same config, except in '
+                f'{", ".join(INIT_MODULE_SECTIONS)}')
+        own = unwrap(self.model).state_dict()
         state = dict(stored.state_dict)  # load_state casts fp16 to the model's dtype
-        if differing:
-            own = unwrap(self.model).state_dict()
+        if not differing:
+            load_state(unwrap(self.model), state, str(checkpoint))
+            return InitReport(taken=tuple(sorted(state)), fresh=(), unused=())
+        if set(differing) <= {'aux'}:
             foreign = sorted(k for k in set(own) ^ set(state) if not k.startswith(AUX_PREFIXES))
             if foreign:
                 raise CheckpointError(f'{checkpoint}: tensors outside the aux modules do not '
                                       f'match the model: {foreign[:5]}')
-            state = {k: v for k, v in state.items() if k in own}
-            state.update({k: v for k, v in own.items() if k not in state})
-        load_state(unwrap(self.model), state, str(checkpoint))
+        fits = {k for k, v in state.items() if k in own and own[k].shape == v.shape}
+        pathway = sorted(k for k in set(own) | set(state)
+                         if k.startswith(IMAGE_PATHWAY_PREFIXES) and k not in fits)
+        if pathway:
+            raise CheckpointError(f'{checkpoint}: the image pathway does not fit the model: '
+                                  f'{pathway[:5]}')
+        merged = {k: (state[k] if k in fits else v) for k, v in own.items()}
+        load_state(unwrap(self.model), merged, str(checkpoint))
+        report = InitReport(taken=tuple(sorted(fits)),
+                            fresh=tuple(sorted(set(own) - fits)),
+                            unused=tuple(sorted(set(state) - fits)))
+        if self.info.is_main and (report.fresh or report.unused) and set(differing) - {'aux'}:
+            print(f'[init] {checkpoint}: {len(report.taken)} tensors taken; fresh '
+                  f'({len(report.fresh)}): {_module_summary(report.fresh)}; unused '
+                  f'({len(report.unused)}): {_module_summary(report.unused)}')
+        return report
 
     # -- the loop ----------------------------------------------------------------------------
 
