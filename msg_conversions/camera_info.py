@@ -8,10 +8,15 @@ from typing import Any
 import numpy as np
 
 from msg_conversions.errors import ConversionError
+from msg_conversions.image import DEFAULT_MAX_PIXELS
 from msg_conversions.time import make_header
 from msg_conversions.types import MessageTypes
 
 RECTIFIED_MODELS = ('', 'none', 'plumb_bob', 'rational_polynomial', 'equidistant')
+# Plausible pinhole intrinsics, relative to the larger image side S: focal lengths in
+# [S / 100, 100 S] (a fisheye rectified to pinhole is about 0.2 S, a long telephoto 10 S), the
+# principal point within one image size of the image. Beyond these a K is a fault, not a lens.
+FOCAL_RANGE = (0.01, 100.0)
 
 
 @dataclass(frozen=True)
@@ -29,26 +34,45 @@ class Intrinsics:
     height: int
 
 
-def camera_info_to_intrinsics(msg: Any) -> Intrinsics:
+def camera_info_to_intrinsics(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> Intrinsics:
     """CameraInfo -> :class:`Intrinsics`.
 
+    Args:
+        msg: the CameraInfo.
+        max_pixels: largest accepted ``width * height`` (images are decoded at this size).
+
     Raises:
-        ConversionError: for non-finite or non-positive focal lengths, a zero image size, or
-            distortion: the images must be rectified, so the model must be ``none`` (or empty),
-            or a known model with all-zero coefficients.
+        ConversionError: for a zero image size or one over ``max_pixels``; a K that is not
+            finite, has a last row other than [0, 0, 1], or implausible focal lengths or
+            principal point (see :data:`FOCAL_RANGE`); or distortion: the images must be
+            rectified, so the model must be ``none`` (or empty), or a known model with
+            all-zero coefficients.
     """
+    width, height = int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        raise ConversionError(f'CameraInfo image size is zero: {width}x{height}')
+    if width * height > max_pixels:
+        raise ConversionError(f'CameraInfo image size {width}x{height} is over the limit of '
+                              f'{max_pixels} pixels')
     k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
     if k.size != 9:
         raise ConversionError(f'CameraInfo k has {k.size} values, expected 9')
     matrix = k.reshape(3, 3)
     if not np.all(np.isfinite(matrix)):
         raise ConversionError(f'CameraInfo k is not finite: {matrix.tolist()}')
-    fx, fy = matrix[0, 0], matrix[1, 1]
+    if matrix[2].tolist() != [0.0, 0.0, 1.0]:
+        raise ConversionError(f'CameraInfo k last row must be [0, 0, 1], got {matrix[2].tolist()}')
+    fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
     if fx <= 0 or fy <= 0:
         raise ConversionError(f'CameraInfo focal lengths must be positive, got fx={fx} fy={fy}')
-    width, height = int(msg.width), int(msg.height)
-    if width <= 0 or height <= 0:
-        raise ConversionError(f'CameraInfo image size is zero: {width}x{height}')
+    side = max(width, height)
+    lo, hi = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
+    if not (lo <= fx <= hi and lo <= fy <= hi):
+        raise ConversionError(f'CameraInfo focal lengths fx={fx} fy={fy} are implausible for a '
+                              f'{width}x{height} image (expected {lo:g} to {hi:g} pixels)')
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        raise ConversionError(f'CameraInfo principal point cx={cx} cy={cy} is implausible for a '
+                              f'{width}x{height} image (more than one image size outside it)')
     model = str(msg.distortion_model).lower()
     d = np.asarray(msg.d, dtype=np.float64).reshape(-1)
     if model not in RECTIFIED_MODELS:

@@ -2,6 +2,10 @@
 
 Readers return (H, W, 3) ``uint8`` RGB. The message buffer is viewed, not copied
 (``np.frombuffer``); the one copy is the colour conversion or decode that produces the result.
+
+A compressed image's size is read from its header (:func:`encoded_image_size`: the JPEG frame
+header, the PNG ``IHDR`` chunk) before decoding, so a small file claiming a huge size (a
+"JPEG bomb": 42 kB saying 30000 x 30000 would take 2.7 GB) is refused without allocating it.
 """
 
 from __future__ import annotations
@@ -24,6 +28,14 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
     'mono8': (1, cv2.COLOR_GRAY2RGB),
 }
 COMPRESSED_FORMATS = ('jpeg', 'png')
+# Largest image decoded by default: 4096 x 4096 (48 MiB as RGB; a 4K camera is 8.3 Mpx).
+DEFAULT_MAX_PIXELS = 4096 * 4096
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+# JPEG start-of-frame markers (ITU T.81 table B.1): SOF0-SOF15 without DHT (C4), JPG (C8) and
+# DAC (CC). The frame header after the length is: precision (1 byte), height, width (2 each).
+JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+# Markers without a length field: TEM and RST0-7 (T.81 table B.1).
+JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])
 
 
 def _buffer(data: Any) -> np.ndarray:
@@ -50,13 +62,109 @@ def compressed_format(fmt: str) -> str:
     raise ConversionError(f'unsupported CompressedImage format {fmt!r}; expected jpeg or png')
 
 
-def compressed_to_rgb(msg: Any) -> np.ndarray:
-    """``sensor_msgs/CompressedImage`` (JPEG or PNG) -> (H, W, 3) uint8 RGB."""
+def _jpeg_size(data: memoryview) -> tuple[int, int]:
+    """(width, height) from the first frame header of a JPEG, walking the marker segments.
+
+    Segments are skipped by their length, so a thumbnail inside an APP1 (Exif) segment is never
+    mistaken for the image's own frame header.
+    """
+    n, i = len(data), 2
+    while i < n:
+        if data[i] != 0xFF:
+            raise ConversionError(f'JPEG header: no marker at byte {i} (corrupt header)')
+        while i < n and data[i] == 0xFF:  # fill bytes (T.81 B.1.1.2)
+            i += 1
+        if i >= n:
+            break
+        marker = data[i]
+        i += 1
+        if marker in JPEG_STANDALONE_MARKERS:
+            continue
+        if marker in (0xD9, 0xDA):  # EOI or SOS before any frame header
+            raise ConversionError('JPEG header: no frame header before the image data')
+        if i + 2 > n:
+            break
+        length = data[i] << 8 | data[i + 1]
+        if length < 2:
+            raise ConversionError(f'JPEG header: segment length {length} at byte {i}')
+        if marker in JPEG_SOF_MARKERS:
+            if i + 7 > n:
+                break
+            height = data[i + 3] << 8 | data[i + 4]
+            width = data[i + 5] << 8 | data[i + 6]
+            return width, height
+        i += length
+    raise ConversionError(f'JPEG header: no frame header in {n} bytes (truncated)')
+
+
+def encoded_image_size(data: Any) -> tuple[int, int]:
+    """(width, height) of a JPEG or PNG from its header alone, without decoding.
+
+    Args:
+        data: the encoded bytes (bytes, array.array, list or uint8 ndarray).
+
+    Returns:
+        (width, height) in pixels, both >= 1.
+
+    Raises:
+        ConversionError: for data that is neither JPEG nor PNG, a header that cannot be read,
+            or a zero size (a JPEG height defined later by a DNL marker is not supported).
+    """
+    view = memoryview(_buffer(data))
+    if bytes(view[:2]) == b'\xff\xd8':
+        width, height = _jpeg_size(view)
+    elif bytes(view[:8]) == PNG_SIGNATURE:
+        if len(view) < 24 or bytes(view[12:16]) != b'IHDR':
+            raise ConversionError('PNG header: no IHDR chunk first (corrupt or truncated)')
+        width = int.from_bytes(view[16:20], 'big')
+        height = int.from_bytes(view[20:24], 'big')
+    else:
+        raise ConversionError(f'not a JPEG or PNG: starts with {bytes(view[:8])!r}')
+    if width == 0 or height == 0:
+        raise ConversionError(f'encoded image header gives zero size {width}x{height}')
+    return width, height
+
+
+def image_msg_size(msg: Any) -> tuple[int, int]:
+    """(width, height) of either image message without decoding it (header or fields).
+
+    Raises:
+        ConversionError: for an unreadable compressed header or a non-image message.
+    """
+    if hasattr(msg, 'format') and not hasattr(msg, 'encoding'):
+        return encoded_image_size(msg.data)
+    if hasattr(msg, 'encoding'):
+        return int(msg.width), int(msg.height)
+    raise ConversionError(f'not an image message: {type(msg).__name__}')
+
+
+def compressed_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """``sensor_msgs/CompressedImage`` (JPEG or PNG) -> (H, W, 3) uint8 RGB.
+
+    Args:
+        msg: the message.
+        max_pixels: refuse (without decoding) an image whose header gives more pixels.
+
+    Raises:
+        ConversionError: for another format, empty or corrupt data, or a header size over
+            ``max_pixels``.
+    """
     compressed_format(msg.format)
     buf = _buffer(msg.data)
     if buf.size == 0:
         raise ConversionError('CompressedImage has empty data')
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    try:
+        width, height = encoded_image_size(buf)
+    except ConversionError as err:
+        raise ConversionError(f'CompressedImage ({msg.format!r}, {buf.size} bytes) could not be '
+                              f'decoded: {err}') from err
+    if width * height > max_pixels:
+        raise ConversionError(f'CompressedImage header says {width}x{height} '
+                              f'({width * height} pixels, over the limit of {max_pixels}); '
+                              'not decoded')
+    # Camera images are in sensor orientation; ignoring Exif orientation also keeps the decoded
+    # size equal to the header's.
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None:
         raise ConversionError(
             f'CompressedImage ({msg.format!r}, {buf.size} bytes) could not be decoded')
@@ -90,10 +198,13 @@ def raw_to_rgb(msg: Any) -> np.ndarray:
     return cv2.cvtColor(view if channels > 1 else view[..., 0], code)
 
 
-def image_msg_to_rgb(msg: Any) -> np.ndarray:
-    """Either image message -> (H, W, 3) uint8 RGB; dispatches on the fields present."""
+def image_msg_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Either image message -> (H, W, 3) uint8 RGB; dispatches on the fields present.
+
+    ``max_pixels`` bounds a compressed image's decoded size (a raw image is already in memory).
+    """
     if hasattr(msg, 'format') and not hasattr(msg, 'encoding'):
-        return compressed_to_rgb(msg)
+        return compressed_to_rgb(msg, max_pixels)
     if hasattr(msg, 'encoding'):
         return raw_to_rgb(msg)
     raise ConversionError(f'not an image message: {type(msg).__name__}')

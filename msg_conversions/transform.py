@@ -15,11 +15,19 @@ from msg_conversions.errors import ConversionError
 from msg_conversions.time import make_header
 from msg_conversions.types import MessageTypes
 
+# Largest accepted translation: 10,000 km covers every Earth-bound frame (UTM northings, ECEF);
+# beyond it a transform is a fault (issue 14: a 1e300 m /tf_static translation was accepted).
+MAX_TRANSLATION_M = 1e7
+
 
 def transform_to_matrix(msg: Any) -> np.ndarray:
     """``Transform`` or ``TransformStamped`` -> (4, 4) float64 ``parent_from_child``.
 
-    The quaternion is normalised; a zero or non-finite one raises :class:`ConversionError`.
+    The quaternion is normalised.
+
+    Raises:
+        ConversionError: for a zero or non-finite quaternion, or a non-finite translation or
+            one longer than :data:`MAX_TRANSLATION_M`.
     """
     transform = msg.transform if hasattr(msg, 'transform') else msg
     t, q = transform.translation, transform.rotation
@@ -28,6 +36,9 @@ def transform_to_matrix(msg: Any) -> np.ndarray:
     name = _describe(msg)
     if not np.all(np.isfinite(translation)):
         raise ConversionError(f'transform {name}: non-finite translation {translation.tolist()}')
+    if np.abs(translation).max() > MAX_TRANSLATION_M:
+        raise ConversionError(f'transform {name}: translation {translation.tolist()} m is over '
+                              f'{MAX_TRANSLATION_M:g} m')
     try:
         rotation = quaternion_to_rotation(quat)
     except ValueError as err:
@@ -82,12 +93,20 @@ class StaticTransformStore:
         return {f for edge in self._parent_from_child for f in edge}
 
     def add(self, parent: str, child: str, parent_from_child: np.ndarray) -> None:
-        """Store one edge; rejects empty names, self loops and non-finite matrices."""
+        """Store one edge; refuses bad names, non-finite matrices, translations over the bound.
+
+        Raises:
+            ConversionError: for an empty name or a self loop, a matrix that is not a finite
+                4x4, or a translation longer than :data:`MAX_TRANSLATION_M`.
+        """
         if not parent or not child or parent == child:
             raise ConversionError(f'invalid transform edge {parent!r} -> {child!r}')
         m = np.asarray(parent_from_child, dtype=np.float64)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
             raise ConversionError(f'transform {parent!r} -> {child!r} is not a finite 4x4')
+        if np.abs(m[:3, 3]).max() > MAX_TRANSLATION_M:
+            raise ConversionError(f'transform {parent!r} -> {child!r}: translation '
+                                  f'{m[:3, 3].tolist()} m is over {MAX_TRANSLATION_M:g} m')
         for edge in [e for e in self._parent_from_child if e[1] == child]:
             del self._parent_from_child[edge]
         self._parent_from_child[(parent, child)] = m.copy()

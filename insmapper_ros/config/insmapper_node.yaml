@@ -6,6 +6,9 @@
     image_transport: compressed            # compressed | raw
     image_topic_format: /cameras/{camera}/image_rect   # '/compressed' appended when compressed
     camera_info_topic_format: /cameras/{camera}/camera_info
+    input:
+      qos: sensor_data                     # sensor_data (best effort) | reliable (docs/node.md)
+      max_image_pixels: 16777216           # largest CameraInfo width x height (4096 x 4096)
     frame_id: base_link
     calibration:
       source: tf                           # tf (/tf_static) | file
@@ -18,6 +21,7 @@
       threads: 0                           # CPU threads; 0 = torch default (1 is best on a small shared CPU)
     sync:
       slop_s: 0.06
+      max_lead_s: 2.0                      # drop images stamped this far ahead of the others
     output:
       score_threshold: 0.3
       max_elements: 50

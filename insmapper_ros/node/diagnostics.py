@@ -9,7 +9,8 @@ Statuses (names prefixed with the node name):
 - ``inputs``: per camera rate, age of the last image, fault counters
   ``fault/<kind>/<camera>``; a camera with no image for ``silent_after_s`` is named silent;
 - ``inference``: output rate, latency (last image receipt -> publish) p50 / p95 / max, model
-  time, dropped (latest-wins) and skipped (bad input) sets, model device and weights.
+  time, dropped (latest-wins) and skipped (bad input) sets, model device and weights, and how
+  many nodes share this node's name (WARN when more than one).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class HealthSnapshot:
         model_device: torch device.
         model_description: checkpoint path or fresh-weights note.
         recent_faults: fault counters since the last report (non-zero ones only).
+        same_name_nodes: nodes in the graph with this node's name, itself included.
     """
 
     cameras: tuple[str, ...]
@@ -69,6 +71,7 @@ class HealthSnapshot:
     model_device: str
     model_description: str
     recent_faults: dict[str, int] = field(default_factory=dict)
+    same_name_nodes: int = 1
 
 
 @dataclass(frozen=True)
@@ -129,15 +132,20 @@ def build_entries(snapshot: HealthSnapshot, node_name: str) -> list[DiagnosticEn
                   ('sets_dropped', str(snapshot.sets_dropped)),
                   ('sets_skipped', str(snapshot.sets_skipped)),
                   ('model_device', snapshot.model_device),
-                  ('model', snapshot.model_description))
+                  ('model', snapshot.model_description),
+                  ('same_name_nodes', str(snapshot.same_name_nodes)))
     inf_msg = (f'{snapshot.output_rate_hz:.1f} Hz, latency p50 {_ms(lat.p50_ms)} ms'
                if snapshot.outputs else 'no output yet')
+    inf_level = OK if snapshot.outputs else WARN
+    if snapshot.same_name_nodes > 1:
+        inf_level = WARN
+        inf_msg = f'{snapshot.same_name_nodes} nodes share this name; {inf_msg}'
+
     return [
         DiagnosticEntry(f'{node_name}: synchronisation', sync_level, sync_msg,
                         tuple(sync_values)),
         DiagnosticEntry(f'{node_name}: inputs', in_level, in_msg, tuple(in_values)),
-        DiagnosticEntry(f'{node_name}: inference', OK if snapshot.outputs else WARN, inf_msg,
-                        inf_values),
+        DiagnosticEntry(f'{node_name}: inference', inf_level, inf_msg, inf_values),
     ]
 
 

@@ -2,18 +2,35 @@
 
 Jazzy shutdown pattern: ``try`` / ``except (KeyboardInterrupt, ExternalShutdownException)`` /
 ``finally`` with ``destroy_node()`` and ``rclpy.try_shutdown()``; rclpy's default signal
-handlers turn SIGINT and SIGTERM into a clean shutdown. A node that cannot start (bad parameter,
-calibration file, model) logs one line and exits with status 1, without a traceback.
+handlers turn SIGINT and SIGTERM into a clean shutdown. Once shutdown has begun, a second SIGINT
+or SIGTERM (a double Ctrl-C) only logs: the node still waits for a running inference, so the
+signal can neither raise ``KeyboardInterrupt`` inside the clean-up nor end the process while the
+inference thread is inside torch (which aborted it, issue 14 item 7). A node that cannot start
+(bad parameter, calibration file, model) logs one line and exits with status 1, without a
+traceback.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+from types import FrameType
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from insmapper_ros.node.errors import NodeStartError
+
+
+def _log_further_signals(logger_name: str) -> None:
+    """From now on SIGINT and SIGTERM only log (to ``logger_name``) that shutdown is under way."""
+    def handler(signum: int, frame: FrameType | None) -> None:
+        rclpy.logging.get_logger(logger_name).warning(
+            f'{signal.Signals(signum).name} again: already shutting down, waiting for the '
+            'running inference to finish')
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         # SIGINT / SIGTERM arrived while the node was still starting (e.g. loading the model):
         # its context is gone, so creating the rest of the node failed. That is a shutdown.
     finally:
+        _log_further_signals(NODE_NAME)
         executor.shutdown(timeout_sec=5.0)
         if node is not None:
             node.destroy_node()

@@ -70,6 +70,23 @@ def bundled_checkpoint(preset: str) -> Path | None:
     return (matching or [None])[0]
 
 
+def _check_finite(model: object, path: Path) -> None:
+    """Refuse a network with NaN or infinite weights: it would fail on every set.
+
+    Raises:
+        NodeStartError: naming the checkpoint, how many tensors are bad and the first of them.
+    """
+    import torch
+
+    tensors = [*model.named_parameters(), *model.named_buffers()]  # type: ignore[attr-defined]
+    bad = [name for name, tensor in tensors
+           if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+    if bad:
+        raise NodeStartError(f'checkpoint {str(path)!r} has non-finite (NaN or Inf) weights in '
+                             f'{len(bad)} of {len(tensors)} tensors (first: {bad[0]}); '
+                             'refusing to run it')
+
+
 def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
                 threads: int = 0) -> LoadedMapper:
     """Load from ``checkpoint``, the bundled checkpoint, or fresh weights of ``preset``.
@@ -82,7 +99,8 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
         threads: ``torch.set_num_threads`` for inference; 0 keeps torch's default.
 
     Raises:
-        NodeStartError: with one clear line naming what failed (the cause is chained).
+        NodeStartError: with one clear line naming what failed (the cause is chained),
+            including a checkpoint with NaN or infinite weights.
     """
     start = time.monotonic()
     try:
@@ -99,6 +117,7 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
             if not path.is_file():
                 raise NodeStartError(f'model.checkpoint {str(path)!r} does not exist')
             mapper = Mapper.from_checkpoint(path, device, precision)
+            _check_finite(mapper.model, path)
             description = f'checkpoint {path}'
         else:
             is_file = preset.endswith(('.yaml', '.yml'))

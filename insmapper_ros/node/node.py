@@ -25,6 +25,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -57,8 +58,12 @@ OUTPUT_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
 TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL,
                            history=HistoryPolicy.KEEP_LAST)
-# A stamp this far before the last set means the source restarted (a bag replayed again).
-TIME_JUMP_NS = 1_000_000_000
+# input.qos -> the image and CameraInfo subscription profile (docs/node.md, Input QoS).
+INPUT_QOS = {
+    'sensor_data': qos_profile_sensor_data,
+    'reliable': QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST),
+}
 LOG_THROTTLE_S = 5.0
 
 MapperFactory = Callable[[NodeParams], LoadedMapper]
@@ -113,10 +118,12 @@ class InsMapperNode(Node):
         if self._loaded.fresh:
             log.warning(f'running {self._loaded.description}')
 
-        self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s))
+        self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s,
+                                             max_lead_s=p.sync_max_lead_s))
         self._sync_lock = threading.Lock()
         self._assembler = FrameAssembler(p.cameras, self._extrinsics,
-                                         decode_threads=min(len(p.cameras), os.cpu_count() or 1))
+                                         decode_threads=min(len(p.cameras), os.cpu_count() or 1),
+                                         max_pixels=p.input_max_image_pixels)
         self._counters = Counters()
         self._recent_faults = Counters()
         self._last_failure = ''
@@ -126,6 +133,7 @@ class InsMapperNode(Node):
         self._model_time = LatencyStats()
         self._outputs = 0
         self._skipped = 0
+        self._same_name_nodes = 1
 
         self._create_topics(p)
         self._worker: LatestWinsWorker[SyncedSet] = LatestWinsWorker(
@@ -152,11 +160,14 @@ class InsMapperNode(Node):
                                      if p.image_transport == 'compressed'
                                      else 'sensor_msgs/msg/Image')
         info_type = self._types.msg('sensor_msgs/msg/CameraInfo')
+        qos = INPUT_QOS[p.input_qos]
         for cam in p.cameras:
-            self.create_subscription(image_type, p.image_topic(cam), self._image_cb(cam),
-                                     qos_profile_sensor_data)
+            self.create_subscription(image_type, p.image_topic(cam), self._image_cb(cam), qos,
+                                     event_callbacks=self._qos_events(cam, p.image_topic(cam)))
             self.create_subscription(info_type, p.camera_info_topic(cam),
-                                     self._camera_info_cb(cam), qos_profile_sensor_data)
+                                     self._camera_info_cb(cam), qos,
+                                     event_callbacks=self._qos_events(
+                                         cam, p.camera_info_topic(cam)))
         if p.calibration_source == 'tf':
             self.create_subscription(self._types.msg('tf2_msgs/msg/TFMessage'), TF_STATIC_TOPIC,
                                      self._tf_static_cb, TF_STATIC_QOS)
@@ -178,29 +189,35 @@ class InsMapperNode(Node):
 
     # -- callbacks ----------------------------------------------------------------------------
 
+    def _qos_events(self, camera: str, topic: str) -> SubscriptionEventCallbacks:
+        """Count and name a publisher whose QoS cannot match the subscription's."""
+        def incompatible(info: Any) -> None:
+            self._fault(camera, 'qos', f'{topic}: a publisher offers a QoS incompatible with '
+                                       f'input.qos {self._params.input_qos!r} (policy '
+                                       f'{info.last_policy_kind.name}); nothing arrives from it')
+        return SubscriptionEventCallbacks(incompatible_qos=incompatible)
+
     def _image_cb(self, camera: str) -> Callable[[Any], None]:
         def callback(msg: Any) -> None:
             receipt_ns = time.monotonic_ns()
             self._input_rates[camera].tick(receipt_ns)
             stamp_ns = stamp_to_ns(msg.header.stamp)
             with self._sync_lock:
-                last = self._sync.last_set_stamp_ns
-                if last is not None and stamp_ns < last - TIME_JUMP_NS:
-                    self.get_logger().warning(
-                        f'{camera}: stamp {stamp_ns} ns is {(last - stamp_ns) / 1e9:.1f} s '
-                        'before the last set; time jumped back, resetting synchronisation')
-                    self._counters.inc('sync/time_jump')
-                    self._sync.reset()
+                jumps = self._sync.time_jumps
                 synced = self._sync.add(camera, stamp_ns, msg, receipt_ns)
+                jumped = self._sync.time_jumps != jumps
                 failures = self._sync.pop_failures()
-            if synced is None and not self._worker.busy:
-                # Decode ahead while the worker is idle: the set this image belongs to will run
-                # next. When it is busy the set would likely be replaced, so save the CPU.
-                self._assembler.prefetch(msg)
+            if jumped:
+                self.get_logger().warning(f'{camera}: stamp {stamp_ns} ns: the cameras jumped '
+                                          'back in time; synchronisation restarted')
+                self._counters.inc('sync/time_jump')
             for failure in failures:
                 self._last_failure = failure.reason()
-                self.get_logger().warning(self._last_failure,
-                                          throttle_duration_sec=LOG_THROTTLE_S)
+                if failure.camera_fault is not None:
+                    self._fault(failure.camera_fault, 'stamp', self._last_failure)
+                else:
+                    self.get_logger().warning(self._last_failure,
+                                              throttle_duration_sec=LOG_THROTTLE_S)
             if synced is not None:
                 self._worker.submit(synced)
         return callback
@@ -326,9 +343,23 @@ class InsMapperNode(Node):
             latency=self._latency.summary(), model_time=self._model_time.summary(),
             model_device=self._loaded.device, model_description=self._loaded.description,
             recent_faults={k: v for k, v in recent.items() if v > 0},
+            same_name_nodes=self._same_name_nodes,
         )
 
+    def _check_same_name(self) -> None:
+        """Warn when another node in the graph has this node's name (as ``ros2 node list``)."""
+        me = (self.get_name(), self.get_namespace())
+        count = sum(1 for entry in self.get_node_names_and_namespaces() if entry == me)
+        if count > 1 and count != self._same_name_nodes:
+            full = me[1].rstrip('/') + '/' + me[0]
+            self.get_logger().warning(
+                f'{count} nodes in the graph are named {full}: their outputs interleave on the '
+                'same topics and parameters, services and diagnostics are ambiguous; give each '
+                'a unique name (--ros-args -r __node:=<name>)')
+        self._same_name_nodes = count
+
     def _publish_diagnostics(self) -> None:
+        self._check_same_name()
         entries = build_entries(self.health(consume_recent=True), NODE_NAME)
         stamp_ns = self.get_clock().now().nanoseconds
         self._pub_diag.publish(entries_to_msg(entries, self._types, stamp_ns, NODE_NAME))

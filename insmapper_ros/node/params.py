@@ -16,11 +16,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.online.sync import DEFAULT_SLOP_S
+from insmapper_ros.online.sync import DEFAULT_MAX_LEAD_S, DEFAULT_SLOP_S
 from insmapper_ros.rig import NUSCENES_CAMERAS
+from msg_conversions.image import DEFAULT_MAX_PIXELS
 
 TRANSPORTS = ('compressed', 'raw')
 CALIBRATION_SOURCES = ('tf', 'file')
+INPUT_QOS = ('sensor_data', 'reliable')
 DEVICES = ('auto', 'cpu', 'cuda')
 PRECISIONS = ('fp32', 'fp16', 'bf16')
 
@@ -54,6 +56,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'compressed transport.'),
     ParamSpec('camera_info_topic_format', '/cameras/{camera}/camera_info',
               "CameraInfo topic with a '{camera}' placeholder."),
+    ParamSpec('input.qos', 'sensor_data',
+              "QoS of the image and CameraInfo subscriptions: 'sensor_data' (best effort, "
+              "depth 5; connects to any publisher) or 'reliable' (depth 10; every image of a "
+              'reliable publisher arrives, none of a best-effort one).'),
+    ParamSpec('input.max_image_pixels', DEFAULT_MAX_PIXELS,
+              'Largest CameraInfo width x height accepted; images are checked against their '
+              'CameraInfo size from the JPEG / PNG header before decoding.'),
     ParamSpec('calibration.source', 'tf',
               "'tf': base_link <- <camera>_optical from /tf_static; 'file': calibration.file."),
     ParamSpec('calibration.file', '',
@@ -71,6 +80,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'On a small shared CPU 1 is often fastest (docs/model.md).'),
     ParamSpec('sync.slop_s', DEFAULT_SLOP_S,
               'Largest stamp span of a camera set in seconds.'),
+    ParamSpec('sync.max_lead_s', DEFAULT_MAX_LEAD_S,
+              'An image stamped more than this many seconds ahead of the other cameras is '
+              'dropped and counted (future stamp); > sync.slop_s.'),
     ParamSpec('output.score_threshold', 0.3,
               'Elements scoring below this are not published, in [0, 1].', live=True),
     ParamSpec('output.max_elements', 50, 'At most this many elements per output (>= 1).',
@@ -117,6 +129,12 @@ def _check_value(name: str, value: Any) -> str | None:
         return 'model.preset must not be empty'
     elif name == 'sync.slop_s' and not (math.isfinite(value) and value >= 0.0):
         return f'sync.slop_s must be finite and >= 0, got {value!r}'
+    elif name == 'sync.max_lead_s' and not (math.isfinite(value) and value > 0.0):
+        return f'sync.max_lead_s must be finite and > 0, got {value!r}'
+    elif name == 'input.qos' and value not in INPUT_QOS:
+        return f'input.qos must be one of {INPUT_QOS}, got {value!r}'
+    elif name == 'input.max_image_pixels' and value < 1:
+        return f'input.max_image_pixels must be >= 1, got {value!r}'
     elif name == 'output.score_threshold' and not 0.0 <= value <= 1.0:
         return f'output.score_threshold must be in [0, 1], got {value!r}'
     elif name == 'output.max_elements' and value < 1:
@@ -152,6 +170,8 @@ class NodeParams:
     image_transport: str
     image_topic_format: str
     camera_info_topic_format: str
+    input_qos: str
+    input_max_image_pixels: int
     calibration_source: str
     calibration_file: str
     frame_id: str
@@ -161,6 +181,7 @@ class NodeParams:
     model_precision: str
     model_threads: int
     sync_slop_s: float
+    sync_max_lead_s: float
     output_score_threshold: float
     output_max_elements: int
     output_markers: bool
@@ -180,10 +201,14 @@ class NodeParams:
             raise ConfigError(reason)
         if merged['calibration.source'] == 'file' and not merged['calibration.file']:
             raise ConfigError("calibration.source is 'file' but calibration.file is empty")
+        if not merged['sync.max_lead_s'] > merged['sync.slop_s']:
+            raise ConfigError(f"sync.max_lead_s ({merged['sync.max_lead_s']!r}) must be greater "
+                              f"than sync.slop_s ({merged['sync.slop_s']!r})")
         kwargs = {name.replace('.', '_'): value for name, value in merged.items()
                   if name in SPECS}
         kwargs['cameras'] = tuple(kwargs['cameras'])
         kwargs['sync_slop_s'] = float(kwargs['sync_slop_s'])
+        kwargs['sync_max_lead_s'] = float(kwargs['sync_max_lead_s'])
         kwargs['output_score_threshold'] = float(kwargs['output_score_threshold'])
         kwargs['diagnostics_period_s'] = float(kwargs['diagnostics_period_s'])
         return cls(**kwargs)

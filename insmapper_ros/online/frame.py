@@ -4,10 +4,13 @@ ROS-free (the conversions accept rclpy and rosbags messages alike). Bad input ne
 :meth:`FrameAssembler.assemble` as anything but :class:`FrameFaults`, which lists one
 :class:`CameraFault` per bad camera with a kind the diagnostics count:
 
-- ``decode``: the image does not decode (corrupt JPEG, unsupported encoding or format);
-- ``camera_info``: no CameraInfo received yet, or the last one is invalid;
+- ``decode``: the image does not decode (corrupt JPEG or header, unsupported encoding or
+  format);
+- ``camera_info``: no CameraInfo received yet, or the last one is invalid (implausible K, a
+  size over the pixel limit);
 - ``transform``: no ``frame_id <- <camera>_optical`` transform;
-- ``size``: the image size disagrees with the CameraInfo size;
+- ``size``: the image size (from the JPEG / PNG header, before decoding) disagrees with the
+  CameraInfo size;
 - ``calibration``: intrinsics or extrinsics are non-finite or degenerate.
 """
 
@@ -25,7 +28,7 @@ from insmapper_ros.online.sync import SyncedSet
 from insmapper_ros.rig import CameraModel
 from msg_conversions.camera_info import Intrinsics, camera_info_to_intrinsics
 from msg_conversions.errors import ConversionError
-from msg_conversions.image import image_msg_to_rgb
+from msg_conversions.image import DEFAULT_MAX_PIXELS, image_msg_size, image_msg_to_rgb
 
 FAULT_KINDS = ('decode', 'camera_info', 'transform', 'size', 'calibration')
 
@@ -81,46 +84,35 @@ class FrameInputs:
 class FrameAssembler:
     """Holds the latest CameraInfo per camera and assembles sets into :class:`FrameInputs`.
 
-    Decoding runs on a small thread pool (OpenCV's decoder releases the GIL): the cameras of a
-    set decode in parallel, and :meth:`prefetch` starts an image's decode when it arrives, so
-    only the set's last image is still decoding when the set completes. Pool jobs only decode
-    (they never wait on each other), so the pool cannot deadlock.
+    Only the cameras of a chosen set are decoded, and only after the cheap checks pass
+    (CameraInfo, transform, the image size read from the JPEG / PNG header against the
+    CameraInfo size, calibration): a small file whose header claims a huge size is a ``size``
+    fault and is never decoded, and no decoded image outlives its set (issue 14 item 1). The
+    checked cameras of a set decode in parallel on a small thread pool (OpenCV's decoder
+    releases the GIL); pool jobs only decode, so the pool cannot deadlock.
 
     Args:
         cameras: camera names in model order.
         extrinsics: lookup of ``base_from_optical`` per camera (TF store or calibration file).
         decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
-        prefetch_limit: decoded-ahead images kept (oldest dropped first).
+        max_pixels: largest CameraInfo ``width * height`` accepted; an image is decoded only at
+            its CameraInfo's size, so this bounds the memory one decoded image takes.
     """
 
     def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
-                 decode_threads: int = 0, prefetch_limit: int = 32) -> None:
+                 decode_threads: int = 0, max_pixels: int = DEFAULT_MAX_PIXELS) -> None:
         self._cameras = cameras
         self._extrinsics = extrinsics
+        self._max_pixels = max_pixels
         self._lock = threading.Lock()
         self._intrinsics: dict[str, Intrinsics | str] = {}
         self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
                       if decode_threads > 1 else None)
-        # id(msg) -> (msg, future); the message is held so its id stays unique while queued.
-        self._prefetched: dict[int, tuple[object, Future]] = {}
-        self._prefetch_limit = prefetch_limit
 
     def close(self) -> None:
         """Stop the decode threads."""
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
-
-    def prefetch(self, msg: object) -> None:
-        """Start decoding an image that just arrived (no-op without decode threads)."""
-        if self._pool is None:
-            return
-        with self._lock:
-            if id(msg) in self._prefetched:
-                return
-            self._prefetched[id(msg)] = (msg, self._pool.submit(image_msg_to_rgb, msg))
-            while len(self._prefetched) > self._prefetch_limit:
-                oldest = next(iter(self._prefetched))
-                self._prefetched.pop(oldest)[1].cancel()
 
     def set_camera_info(self, camera: str, msg: object) -> str | None:
         """Store a CameraInfo for ``camera``; returns the reason it is invalid, or None.
@@ -128,7 +120,7 @@ class FrameAssembler:
         An invalid CameraInfo replaces a valid one: sets fail until a good one arrives.
         """
         try:
-            value: Intrinsics | str = camera_info_to_intrinsics(msg)
+            value: Intrinsics | str = camera_info_to_intrinsics(msg, self._max_pixels)
         except ConversionError as err:
             value = str(err)
         with self._lock:
@@ -141,37 +133,30 @@ class FrameAssembler:
             return isinstance(self._intrinsics.get(camera), Intrinsics)
 
     def assemble(self, synced: SyncedSet) -> FrameInputs:
-        """Decode and check every camera of ``synced``.
+        """Check, then decode, every camera of ``synced``.
 
         Raises:
-            FrameFaults: listing each camera that is unusable (all are checked).
+            FrameFaults: listing each camera that is unusable (all are checked; the cameras
+                that pass the checks are decoded, so their decode faults are listed too).
         """
-        decoding = [self._decode_job(msg) for msg in synced.messages]
-        results = [self._checked(camera, job)
-                   for camera, job in zip(synced.cameras, decoding, strict=True)]
+        checked = [self._checked(camera, msg)
+                   for camera, msg in zip(synced.cameras, synced.messages, strict=True)]
+        jobs = [c if isinstance(c, CameraFault) else self._start_decode(c) for c in checked]
+        results = [job if isinstance(job, CameraFault) else self._decoded(job) for job in jobs]
         faults = [r for r in results if isinstance(r, CameraFault)]
         if faults:
             raise FrameFaults(faults)
         return FrameInputs(synced.stamp_ns, synced.cameras, [r[0] for r in results],
                            [r[1] for r in results], [r[2] for r in results])
 
-    def _decode_job(self, msg: object) -> Future | object:
-        """The prefetched decode of ``msg``, a new pool job, or ``msg`` itself (inline)."""
-        with self._lock:
-            entry = self._prefetched.pop(id(msg), None)
-        if entry is not None and entry[0] is msg and not entry[1].cancelled():
-            return entry[1]
-        return msg if self._pool is None else self._pool.submit(image_msg_to_rgb, msg)
-
-    def _checked(self, camera: str,
-                 job: Future | object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
+    def _checked(self, camera: str, msg: object) -> _Checked | CameraFault:
         try:
-            return self._camera_inputs(camera, job)
+            return self._check(camera, msg)
         except _Fault as fault:
             return CameraFault(camera, fault.kind, fault.message)
 
-    def _camera_inputs(self, camera: str,
-                       job: Future | object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _check(self, camera: str, msg: object) -> _Checked:
+        """Every check that needs no decoding; raises :class:`_Fault`."""
         with self._lock:
             info = self._intrinsics.get(camera)
         if info is None:
@@ -183,18 +168,48 @@ class FrameAssembler:
         except (ConversionError, CalibrationError) as err:
             raise _Fault('transform', str(err)) from err
         try:
-            rgb = job.result() if isinstance(job, Future) else image_msg_to_rgb(job)
+            width, height = image_msg_size(msg)
         except ConversionError as err:
             raise _Fault('decode', str(err)) from err
-        height, width = rgb.shape[:2]
         if (width, height) != (info.width, info.height):
             raise _Fault('size', f'image is {width}x{height} but CameraInfo says '
-                                 f'{info.width}x{info.height}')
+                                 f'{info.width}x{info.height}; not decoded')
         try:
             model = CameraModel(camera, info.matrix, info.width, info.height, base_from_optical)
         except CalibrationError as err:
             raise _Fault('calibration', str(err)) from err
+        return _Checked(camera, msg, model)
+
+    def _start_decode(self, checked: _Checked) -> tuple[_Checked, Future | None]:
+        if self._pool is None:
+            return checked, None
+        pixels = checked.model.width * checked.model.height
+        return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels)
+
+    def _decoded(self, job: tuple[_Checked, Future | None]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
+        checked, future = job
+        model = checked.model
+        try:
+            rgb = (future.result() if future is not None
+                   else image_msg_to_rgb(checked.msg, model.width * model.height))
+        except ConversionError as err:
+            return CameraFault(checked.camera, 'decode', str(err))
+        height, width = rgb.shape[:2]
+        if (width, height) != (model.width, model.height):  # decoder and header disagree
+            return CameraFault(checked.camera, 'size',
+                               f'decoded image is {width}x{height} but CameraInfo says '
+                               f'{model.width}x{model.height}')
         return rgb, model.intrinsics, model.base_from_optical
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """A camera of a set that passed every check but decoding."""
+
+    camera: str
+    msg: object
+    model: CameraModel
 
 
 class _Fault(Exception):

@@ -15,7 +15,27 @@ Policy (neither of ``message_filters``' two ApproximateTime algorithms):
 - a message that arrives at or before its camera's last emitted stamp is *late*: it is dropped,
   counted for that camera and reported as a failure naming it;
 - a reference-camera message that leaves the queue without becoming part of a set is a *failed
-  set*; the failure names the cameras that had no message within slop of it.
+  set*; the failure names the cameras that had no message within slop of it;
+- a message with a zero or negative stamp (an unset header) is a *bad stamp*: dropped, counted
+  and reported naming its camera;
+- a message *leading* the other cameras by more than ``max_lead_s`` is dropped, counted and
+  reported naming its camera (future stamps); so is a queued message that turns out to lead
+  once the other cameras are heard from. Without this, four images stamped 100 s ahead fill a
+  camera's queue, every new good image is the oldest and is evicted on arrival, and no set
+  forms until wall time catches up (issue 14 item 2; ``message_filters``' ApproximateTime has
+  the same trap);
+- time jumps back (a replay starting over) when a message is more than ``jump_back_s`` before
+  the last set *and* the other cameras agree: the queues and the last set are forgotten. One
+  camera alone that far behind is only late, so a single bad stamp cannot reset the others.
+
+"The other cameras" at a message's arrival is the lower median, over the other cameras heard
+from, of each one's latest stamp advanced by the receipt time elapsed since it arrived (so a
+camera that has gone silent does not hold the present back). With two cameras it is the other
+camera; with six, a message is judged by the middle of the other five, so up to two bad
+cameras cannot move it. For leads the latest stamps include messages dropped as leading (when
+every camera jumps forward together, the first half of one set is dropped and the next set
+forms) but not late ones (one stamp far in the past must not make the others lead); for jumps
+back they include every message.
 
 The set stamp is the stamp of the **reference camera** (the first camera of ``cameras``,
 ``cam_front`` for the nuScenes rig). The node stamps its outputs with it, so outputs line up
@@ -27,6 +47,7 @@ The class is not thread-safe; the node calls it from its subscription callbacks 
 from __future__ import annotations
 
 import bisect
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +55,10 @@ from typing import Any
 from insmapper_ros.errors import ConfigError
 
 DEFAULT_SLOP_S = 0.06
+# Far above any honest lead (a camera's transport latency over the others' is milliseconds to
+# tenths of a second), far below the 100 s of the fault campaign.
+DEFAULT_MAX_LEAD_S = 2.0
+DEFAULT_JUMP_BACK_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -45,14 +70,19 @@ class SyncConfig:
         slop_s: largest allowed span of a set in seconds (0.06 s default: a correct nuScenes set
             spans about 42 ms, a mixed-frame set at least 74 ms).
         queue_size: messages kept per camera.
+        max_lead_s: a message leading the other cameras by more than this is dropped.
+        jump_back_s: a message this far before the last set, with the other cameras agreeing,
+            means time jumped back.
     """
 
     cameras: tuple[str, ...]
     slop_s: float = DEFAULT_SLOP_S
     queue_size: int = 4
+    max_lead_s: float = DEFAULT_MAX_LEAD_S
+    jump_back_s: float = DEFAULT_JUMP_BACK_S
 
     def __post_init__(self) -> None:
-        """Reject empty or duplicated camera lists, a negative slop and a queue under 1."""
+        """Reject empty or duplicated camera lists, bad durations and a queue under 1."""
         if not self.cameras:
             raise ConfigError('sync: cameras must not be empty')
         if len(set(self.cameras)) != len(self.cameras):
@@ -61,6 +91,11 @@ class SyncConfig:
             raise ConfigError(f'sync: slop_s must be >= 0, got {self.slop_s!r}')
         if self.queue_size < 1:
             raise ConfigError(f'sync: queue_size must be >= 1, got {self.queue_size!r}')
+        if not self.max_lead_s > self.slop_s:
+            raise ConfigError(f'sync: max_lead_s must be > slop_s ({self.slop_s!r}), got '
+                              f'{self.max_lead_s!r}')
+        if not self.jump_back_s > 0.0:
+            raise ConfigError(f'sync: jump_back_s must be > 0, got {self.jump_back_s!r}')
 
 
 @dataclass(frozen=True)
@@ -94,23 +129,41 @@ class SyncedSet:
 
 @dataclass(frozen=True)
 class SyncFailure:
-    """Why synchronisation lost something: an incomplete set, or a late message.
+    """Why synchronisation lost something: an incomplete set, a late, leading or unstamped message.
 
     Attributes:
-        stamp_ns: the failed set's reference stamp, or the late message's stamp, in ns.
+        stamp_ns: the failed set's reference stamp, or the dropped message's stamp, in ns.
         missing: for a failed set, the cameras that had no message within slop of it.
         late: for a late message, its camera (it arrived at or before the stamp of the last
             set that camera was part of, so it can never be used).
         last_set_ns: for a late message, that camera's stamp in the last emitted set.
+        leading: for a message dropped as leading the other cameras, its camera.
+        lead_ns: for a leading message, by how much it led.
+        bad_stamp: for a message with a zero or negative stamp, its camera.
     """
 
     stamp_ns: int
     missing: tuple[str, ...] = ()
     late: tuple[str, ...] = ()
     last_set_ns: int | None = None
+    leading: tuple[str, ...] = ()
+    lead_ns: int | None = None
+    bad_stamp: tuple[str, ...] = ()
+
+    @property
+    def camera_fault(self) -> str | None:
+        """The camera whose own stamp is bad (leading or unset), else None."""
+        names = self.leading or self.bad_stamp
+        return names[0] if names else None
 
     def reason(self) -> str:
-        """Human-readable reason, naming the missing or late camera."""
+        """Human-readable reason, naming the missing, late, leading or unstamped camera."""
+        if self.bad_stamp:
+            return (f'{", ".join(self.bad_stamp)} message has bad stamp {self.stamp_ns} ns '
+                    '(zero or negative: header stamp not set?); dropped')
+        if self.leading:
+            return (f'{", ".join(self.leading)} message at {self.stamp_ns} ns leads the other '
+                    f'cameras by {(self.lead_ns or 0) / 1e9:.3f} s (future stamp); dropped')
         if self.late:
             behind_ms = ((self.last_set_ns or self.stamp_ns) - self.stamp_ns) / 1e6
             return (f'{", ".join(self.late)} message at {self.stamp_ns} ns is late: its last set '
@@ -150,7 +203,17 @@ class Synchronizer:
         self._failures: list[SyncFailure] = []
         self.sets_emitted = 0
         self.failed_sets = 0
+        self._max_lead_ns = round(config.max_lead_s * 1e9)
+        self._jump_back_ns = round(config.jump_back_s * 1e9)
+        # Per camera (stamp_ns, receipt_ns) of its latest message that was not late (leading
+        # ones included), against which leads are judged; and of its latest with any valid
+        # stamp, against which a jump back is judged.
+        self._latest: dict[str, tuple[int, int]] = {}
+        self._latest_any: dict[str, tuple[int, int]] = {}
         self.late: dict[str, int] = {c: 0 for c in config.cameras}
+        self.leading: dict[str, int] = {c: 0 for c in config.cameras}
+        self.bad_stamps: dict[str, int] = {c: 0 for c in config.cameras}
+        self.time_jumps = 0
         self.received: dict[str, int] = {c: 0 for c in config.cameras}
 
     @property
@@ -164,10 +227,15 @@ class Synchronizer:
         return self._last_emitted[self._ref]
 
     def reset(self) -> None:
-        """Forget queued messages and the last emitted set (e.g. after time jumped back).
+        """Forget queued messages, latest stamps and the last set (e.g. after /clock jumped back).
 
         Counters are kept.
         """
+        self._forget_sets()
+        self._latest.clear()
+        self._latest_any.clear()
+
+    def _forget_sets(self) -> None:
         for cam in self.cameras:
             self._queues[cam].clear()
             self._last_emitted[cam] = None
@@ -190,17 +258,37 @@ class Synchronizer:
         if camera not in self._queues:
             raise KeyError(f'sync: unknown camera {camera!r}; known: {list(self.cameras)}')
         self.received[camera] += 1
+        if stamp_ns <= 0:
+            self.bad_stamps[camera] += 1
+            self._failures.append(SyncFailure(stamp_ns, bad_stamp=(camera,)))
+            return None
+        self._latest_any[camera] = (stamp_ns, receipt_ns)
+        present = self._present_ns(self._latest, camera, receipt_ns)
+        if present is not None and stamp_ns - present > self._max_lead_ns:
+            self._latest[camera] = (stamp_ns, receipt_ns)
+            self._drop_leading(camera, stamp_ns, stamp_ns - present)
+            return None
         last = self._last_emitted[camera]
+        if last is not None and stamp_ns < last - self._jump_back_ns:
+            others = self._present_ns(self._latest_any, camera, receipt_ns)
+            if others is not None and others < last - self._jump_back_ns:
+                self.time_jumps += 1
+                self._forget_sets()
+                self._latest = dict(self._latest_any)
+                last = None
         if last is not None and stamp_ns <= last:
             self.late[camera] += 1
             self._failures.append(SyncFailure(stamp_ns, late=(camera,), last_set_ns=last))
             return None
+        self._latest[camera] = (stamp_ns, receipt_ns)
         queue = self._queues[camera]
         stamps = [e.stamp_ns for e in queue]
         if stamp_ns in stamps:  # a duplicate stamp replaces the queued message
             queue[stamps.index(stamp_ns)] = _Entry(stamp_ns, receipt_ns, message)
         else:
             bisect.insort(queue, _Entry(stamp_ns, receipt_ns, message), key=_stamp_of)
+        # Leading messages go first, so a full queue never evicts a good one in their place.
+        self._drop_queued_leading(receipt_ns)
         while len(queue) > self._config.queue_size:
             dropped = queue.pop(0)
             if camera == self._ref:
@@ -233,6 +321,32 @@ class Synchronizer:
         return tuple(
             cam for cam in self.cameras[1:]
             if not any(abs(e.stamp_ns - stamp_ns) <= self._slop_ns for e in self._queues[cam]))
+
+    @staticmethod
+    def _present_ns(latest: dict[str, tuple[int, int]], camera: str,
+                    receipt_ns: int) -> int | None:
+        """The other cameras' present at ``receipt_ns``, or None before any was heard from.
+
+        The lower median over the cameras of ``latest`` but ``camera`` of their latest stamp
+        plus the receipt time elapsed since it arrived (see the module docstring).
+        """
+        others = [stamp + (receipt_ns - receipt) for cam, (stamp, receipt) in latest.items()
+                  if cam != camera]
+        return statistics.median_low(others) if others else None
+
+    def _drop_leading(self, camera: str, stamp_ns: int, lead_ns: int) -> None:
+        self.leading[camera] += 1
+        self._failures.append(SyncFailure(stamp_ns, leading=(camera,), lead_ns=lead_ns))
+
+    def _drop_queued_leading(self, receipt_ns: int) -> None:
+        """Drop queued messages that lead the other cameras (queued before they were heard)."""
+        for cam, queue in self._queues.items():
+            present = self._present_ns(self._latest, cam, receipt_ns)
+            if present is None:
+                continue
+            while queue and queue[-1].stamp_ns - present > self._max_lead_ns:
+                dropped = queue.pop()
+                self._drop_leading(cam, dropped.stamp_ns, dropped.stamp_ns - present)
 
     def _fail(self, stamp_ns: int) -> None:
         self.failed_sets += 1

@@ -6,6 +6,7 @@ from insmapper_ros.online.frame import FrameAssembler, FrameFaults
 from insmapper_ros.online.sync import SyncedSet
 from msg_conversions.camera_info import intrinsics_to_camera_info_msg
 from msg_conversions.image import (
+    encode_rgb,
     encoded_to_compressed_msg,
     rgb_to_compressed_msg,
     rgb_to_image_msg,
@@ -127,46 +128,55 @@ def test_image_size_disagreeing_with_camera_info(types):
     assert '40x24' in err.value.faults[0].message
 
 
-def test_prefetched_images_are_decoded_once(types, monkeypatch):
+def jpeg_bomb(types, width, height):
+    """A valid 32x24 JPEG whose frame header claims ``width`` x ``height``."""
+    data = bytearray(encode_rgb(np.zeros((H, W, 3), np.uint8)))
+    sof = data.index(b'\xff\xc0')
+    data[sof + 5:sof + 9] = height.to_bytes(2, 'big') + width.to_bytes(2, 'big')
+    return encoded_to_compressed_msg(bytes(data), types, 0, 'x')
+
+
+@pytest.mark.parametrize('decode_threads', [0, 2])
+def test_jpeg_bomb_is_a_size_fault_and_never_decoded(types, monkeypatch, decode_threads):
     import insmapper_ros.online.frame as frame_module
-    calls = []
+    decoded = []
     real = frame_module.image_msg_to_rgb
 
-    def counting(msg):
-        calls.append(msg)
-        return real(msg)
+    def counting(msg, max_pixels):
+        decoded.append(msg)
+        return real(msg, max_pixels)
 
     monkeypatch.setattr(frame_module, 'image_msg_to_rgb', counting)
-    asm = assembler(types, decode_threads=2)
+    asm = assembler(types, decode_threads=decode_threads)
     try:
-        rgb0, m0 = image(types, 0)
-        rgb1, m1 = image(types, 1)
-        asm.prefetch(m0)
-        asm.prefetch(m0)  # a second prefetch of the same message does not decode again
-        frame = asm.assemble(synced([m0, m1]))
-        np.testing.assert_array_equal(frame.images[0], rgb0)
-        np.testing.assert_array_equal(frame.images[1], rgb1)
-        assert len(calls) == 2 and sum(c is m0 for c in calls) == 1
-    finally:
-        asm.close()
-
-
-def test_prefetched_corrupt_image_is_a_decode_fault_and_limit_holds(types):
-    asm = FrameAssembler(CAMS, make_extrinsics(), decode_threads=2, prefetch_limit=3)
-    try:
-        for cam in CAMS:
-            asm.set_camera_info(cam, intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x'))
-        bad = encoded_to_compressed_msg(b'\xff\xd8 not a jpeg', types, 0, 'x')
-        asm.prefetch(bad)
+        bomb = jpeg_bomb(types, 30000, 30000)
+        good = image(types, 0)[1]
         with pytest.raises(FrameFaults) as err:
-            asm.assemble(synced([image(types, 0)[1], bad]))
-        assert kinds(err) == [('cam_back', 'decode')]
-        extra = [image(types, 10 + i)[1] for i in range(6)]
-        for msg in extra:
-            asm.prefetch(msg)
-        assert len(asm._prefetched) == 3
-        # An evicted image still decodes when its set comes.
-        frame = asm.assemble(synced([extra[0], extra[-1]]))
-        assert frame.images[0].shape == (H, W, 3)
+            asm.assemble(synced([good, bomb]))
+        assert kinds(err) == [('cam_back', 'size')]
+        assert '30000x30000' in err.value.faults[0].message
+        assert all(m is not bomb for m in decoded)
     finally:
         asm.close()
+
+
+def test_only_checked_cameras_are_decoded(types, monkeypatch):
+    import insmapper_ros.online.frame as frame_module
+    decoded = []
+    real = frame_module.image_msg_to_rgb
+    monkeypatch.setattr(frame_module, 'image_msg_to_rgb',
+                        lambda msg, max_pixels: decoded.append(msg) or real(msg, max_pixels))
+    asm = FrameAssembler(CAMS, make_extrinsics())
+    asm.set_camera_info('cam_front', intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x'))
+    m0, m1 = image(types, 0)[1], image(types, 1)[1]
+    with pytest.raises(FrameFaults) as err:
+        asm.assemble(synced([m0, m1]))
+    assert kinds(err) == [('cam_back', 'camera_info')]
+    assert decoded == [m0]  # cam_back has no CameraInfo: checked, never decoded
+
+
+def test_camera_info_over_the_pixel_limit_is_refused(types):
+    asm = FrameAssembler(CAMS, make_extrinsics(), max_pixels=W * H - 1)
+    reason = asm.set_camera_info('cam_front',
+                                 intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x'))
+    assert reason is not None and 'over the limit' in reason
