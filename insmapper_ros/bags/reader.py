@@ -60,7 +60,10 @@ def open_reader(bag: str | Path) -> Reader:
         reader = Reader(path)
         reader.open()
     except (ReaderError, WriterError, OSError, KeyError, ValueError) as err:
-        raise DataError(f'bag {str(path)!r} is not a readable rosbag2 bag: {err}') from err
+        hint = (f' (if its writer was killed or it was cut short: insmapper bag-recover {path})'
+                if any(path.glob('*.mcap')) else '')
+        raise DataError(f'bag {str(path)!r} is not a readable rosbag2 bag: '
+                        f'{str(err).rstrip(".")}{hint}') from err
     return reader
 
 
@@ -85,8 +88,8 @@ def raw_messages(reader: Reader, bag: str | Path,
         for conn, log_time, raw in reader.messages(connections=conns):
             yield conn.topic, conn.msgtype, int(log_time), bytes(raw)
     except ReaderError as err:
-        raise DataError(f'bag {str(bag)!r} is malformed: {err} (insmapper bag-recover '
-                        f'{bag} keeps the intact chunks)') from err
+        raise DataError(f'bag {str(bag)!r} is malformed: {str(err).rstrip(".")} (insmapper '
+                        f'bag-recover {bag} keeps the intact chunks)') from err
 
 
 def decoded_messages(reader: Reader, bag: str | Path, topics: Iterable[str] | None,

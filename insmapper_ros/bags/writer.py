@@ -73,7 +73,8 @@ class BagWriter:
             the last flush (0: only when a chunk fills); :meth:`flush` does it on demand.
 
     Raises:
-        DataError: when ``path`` exists and ``overwrite`` is False.
+        DataError: when ``path`` exists and ``overwrite`` is False, is a file, or its folder
+            cannot be created (e.g. a file is in the way).
     """
 
     def __init__(self, path: str | Path, types: Any | None = None,
@@ -84,7 +85,16 @@ class BagWriter:
         self._overwrite = overwrite
         if self.path.exists() and not overwrite:
             raise DataError(f'bag {str(self.path)!r} already exists (pass overwrite)')
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        blocker = next((p for p in (self.path, *self.path.parents)
+                        if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            raise DataError(f'cannot create bag {str(self.path)!r}: {str(blocker)!r} is a '
+                            'file, not a folder')
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise DataError(f'cannot create bag {str(self.path)!r}: {err.strerror} '
+                            f'({err.filename})') from err
         if atomic:
             self._write_path = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
             shutil.rmtree(self._write_path, ignore_errors=True)
