@@ -4,10 +4,12 @@ A :class:`FrameCache` reads each bag's synchronised camera sets (:func:`insmappe
 read_frames`), its rig (camera_info + ``/tf_static``) and ground truth, decodes every JPEG
 **once**, resizes it to the model input exactly as :func:`~insmapper_ros.model.preprocess.
 preprocess_frame` would (scale ``min(H / h, W / w)``, bilinear) and keeps the uint8 result with
-the correspondingly scaled intrinsics. With ``cache_dir`` the decoded frames also go to disk,
-one folder per bag keyed by the bag's path, size and modification time, the input size and
-:data:`CACHE_VERSION`; images are memory-mapped ``.npy`` files, so a second run (and every
-epoch) decodes nothing and the OS page cache holds the pixels.
+the correspondingly scaled intrinsics; for ``input.resize = fixed_scale`` (MapTR's presets, which
+normalise before resizing) it keeps the decoded images at their own size. With ``cache_dir`` the
+decoded frames also go to disk, one folder per bag keyed by the bag's path, size and
+modification time, the input size (0 x 0 for raw images) and :data:`CACHE_VERSION`; images
+are memory-mapped ``.npy`` files, so a second run (and every epoch) decodes nothing and the OS
+page cache holds the pixels.
 
 It is what evaluation needs (:func:`insmapper_ros.evaluation.predict.predict_dataset`); the
 training dataset (:class:`insmapper_ros.training.dataset.BagDataset`) adds augmentation and
@@ -47,7 +49,7 @@ class Frame:
     Attributes:
         bag: the bag it came from.
         stamp_ns: sample time (the ground truth's stamp).
-        images: N (h_i, w_i, 3) uint8 RGB, already resized to fit the model input.
+        images: N (h_i, w_i, 3) uint8 RGB, resized to fit the model input (raw for fixed_scale).
         intrinsics: (N, 3, 3) float64 intrinsics of those resized images.
         base_from_optical: (N, 4, 4) float64 ``base_link <- optical``.
         ground_truth: GT elements in ``base_link`` metres.
@@ -86,6 +88,11 @@ def resize_to_input(image: np.ndarray, intrinsics: np.ndarray,
     k[0] *= new_w / w
     k[1] *= new_h / h
     return np.ascontiguousarray(resized), k
+
+
+def _keeps_raw(config: ModelConfig) -> bool:
+    """MapTR's fixed-scale preprocessing normalises the raw image, then resizes: keep it raw."""
+    return config.input.resize == 'fixed_scale'
 
 
 def _cache_key(bag: Path, height: int, width: int) -> str:
@@ -173,7 +180,9 @@ class FrameCache:
             raise DataError(f'bag {str(bag)!r} does not exist')
         inp = self.config.input
         if self.cache_dir is not None:
-            folder = self.cache_dir / _cache_key(bag, inp.height, inp.width)
+            # size 0 x 0: raw images (fixed_scale), never confused with a letterboxed cache
+            size = (0, 0) if _keeps_raw(self.config) else (inp.height, inp.width)
+            folder = self.cache_dir / _cache_key(bag, *size)
             if (folder / 'meta.npz').is_file():
                 return self._read_cache(bag, folder)
         frames = self._decode(bag)
@@ -202,7 +211,10 @@ class FrameCache:
                 if rgb.shape[:2] != (cam.height, cam.width):
                     raise DataError(f'bag {str(bag)!r}: {cam.name} image is {rgb.shape[:2]}, '
                                     f'camera_info says {(cam.height, cam.width)}')
-                resized, k = resize_to_input(rgb, cam.intrinsics, inp.height, inp.width)
+                if _keeps_raw(self.config):
+                    resized, k = rgb, np.asarray(cam.intrinsics, np.float64)
+                else:
+                    resized, k = resize_to_input(rgb, cam.intrinsics, inp.height, inp.width)
                 images[i].append(resized)
                 ks.append(k)
             intrinsics = np.stack(ks)

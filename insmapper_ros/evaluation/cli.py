@@ -28,7 +28,7 @@ import numpy as np
 
 from insmapper_ros import topics as names
 from insmapper_ros.errors import DataError, InsMapperError
-from insmapper_ros.map_element import MapElement
+from insmapper_ros.map_element import CLASS_NAMES, MapElement
 
 ELEMENTS_TYPE = 'insmapper_msgs/msg/MapElementArray'
 
@@ -120,12 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _frames_from_predictions(args: argparse.Namespace, gt_bags: list[Path]):
-    from insmapper_ros.bags import read_ground_truth
+    from insmapper_ros.bags import read_map_elements
 
     gt = read_gt(gt_bags)
     pred: dict[int, list[MapElement]] = {}
     for bag in args.predictions:
-        pred.update(read_ground_truth(bag, find_prediction_topic(bag, args.pred_topic)))
+        pred.update(read_map_elements(bag, find_prediction_topic(bag, args.pred_topic)))
     if not pred:
         raise DataError(f'the predictions bags {[str(b) for b in args.predictions]} hold no '
                         'prediction messages')
@@ -134,7 +134,7 @@ def _frames_from_predictions(args: argparse.Namespace, gt_bags: list[Path]):
         raise DataError(f'no prediction stamp lies within {args.window_s} s of a GT stamp '
                         f'(GT {min(gt)}..{max(gt)}, predictions {min(pred)}..{max(pred)})')
     info = {'gt_frames': len(gt), 'prediction_messages': len(pred), 'matched': matched}
-    return pairs, info
+    return pairs, info, CLASS_NAMES
 
 
 def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
@@ -151,9 +151,12 @@ def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
     device = resolve_device(args.device)
     frames = FrameCache(gt_bags, model.config, args.cache_dir)
     preds = predict_dataset(model.to(device), frames, device, args.batch_size)
-    pairs = [(list(frames.frame(i).ground_truth), p) for i, p in enumerate(preds)]
+    # a model of K < 4 classes (MapTR's 3) is scored on its own classes only
+    num_classes = model.config.num_classes
+    pairs = [([e for e in frames.frame(i).ground_truth if e.category < num_classes], p)
+             for i, p in enumerate(preds)]
     return pairs, {'gt_frames': len(frames), 'checkpoint': str(args.checkpoint),
-                   'preset': model.config.preset}
+                   'preset': model.config.preset}, CLASS_NAMES[:num_classes]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,12 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         gt_bags = expand_bags(args.gt)
         if args.checkpoint is not None:
-            pairs, info = _frames_from_checkpoint(args, gt_bags)
+            pairs, info, class_names = _frames_from_checkpoint(args, gt_bags)
         else:
-            pairs, info = _frames_from_predictions(args, gt_bags)
+            pairs, info, class_names = _frames_from_predictions(args, gt_bags)
         frames = [frame_from_elements(g, p) for g, p in pairs]
-        result = evaluate(frames)
-        topo = None if args.no_topo else evaluate_topo(frames)
+        result = evaluate(frames, class_names)
+        topo = None if args.no_topo else evaluate_topo(frames, class_names)
     except InsMapperError as err:
         print(f'error: {err}', file=sys.stderr)
         return 1

@@ -5,6 +5,11 @@ Shared by ``insmapper eval --checkpoint`` and the trainer's validation passes
 :class:`~insmapper_ros.bags.frame_cache.FrameCache` (the training dataset is one); each is
 preprocessed exactly as :class:`~insmapper_ros.model.mapper.Mapper` does
 (:func:`~insmapper_ros.model.preprocess.preprocess_frame`), without augmentation.
+
+Models that predict in another BEV frame (MapTR's, ``config.bev_frame = nuscenes_lidar``) run in
+its default pose (:func:`~insmapper_ros.model.bev_frame.default_base_from_bev`) and their
+predictions are moved to ``base_link``, as the node does; models with fewer classes than the
+ground truth (MapTR's three) are scored on their classes only.
 """
 
 from __future__ import annotations
@@ -18,7 +23,9 @@ from torch import nn
 
 from insmapper_ros.bags.frame_cache import FrameCache
 from insmapper_ros.evaluation.chamfer_ap import EvalResult, evaluate, frame_from_elements
-from insmapper_ros.map_element import MapElement
+from insmapper_ros.geometry import invert_transform
+from insmapper_ros.map_element import CLASS_NAMES, MapElement
+from insmapper_ros.model.bev_frame import default_base_from_bev, elements_to_base
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
@@ -26,8 +33,12 @@ from insmapper_ros.model.preprocess import preprocess_frame
 def _model_input(frames: FrameCache, index: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, 3, H, W) images and (N, 4, 4) projections of frame ``index``."""
     frame = frames.frame(index)
+    base_from_optical = frame.base_from_optical
+    if frames.config.bev_frame != 'base_link':  # bev <- optical = bev <- base @ base <- optical
+        bev_from_base = invert_transform(default_base_from_bev(frames.config.bev_frame))
+        base_from_optical = [bev_from_base @ np.asarray(t, np.float64) for t in base_from_optical]
     return preprocess_frame([np.asarray(im) for im in frame.images], frame.intrinsics,
-                            frame.base_from_optical, frames.config.input)
+                            base_from_optical, frames.config.input)
 
 
 @torch.no_grad()
@@ -63,7 +74,11 @@ def predict_dataset(model: nn.Module, frames: FrameCache, device: torch.device,
                        if autocast_dtype is not None else nullcontext())
             with context:
                 output = model(images, projections)
-            out.extend(postprocess(output, bev_range))
+            elements = postprocess(output, bev_range)
+            if frames.config.bev_frame != 'base_link':
+                base_from_bev = default_base_from_bev(frames.config.bev_frame)
+                elements = [elements_to_base(e, base_from_bev) for e in elements]
+            out.extend(elements)
             if progress is not None:
                 progress(len(batch))
     finally:
@@ -73,7 +88,12 @@ def predict_dataset(model: nn.Module, frames: FrameCache, device: torch.device,
 
 def score_predictions(frames: FrameCache,
                       predictions: list[list[MapElement]]) -> EvalResult:
-    """Chamfer AP of per-frame predictions against the frames' ground truth."""
-    scored = [frame_from_elements(frames.frame(i).ground_truth, pred)
+    """Chamfer AP of per-frame predictions against the frames' ground truth.
+
+    A model of K < 4 classes is scored on the first K (its own); the GT of the others is left out.
+    """
+    num_classes = frames.config.num_classes
+    scored = [frame_from_elements([e for e in frames.frame(i).ground_truth
+                                   if e.category < num_classes], pred)
               for i, pred in enumerate(predictions)]
-    return evaluate(scored)
+    return evaluate(scored, CLASS_NAMES[:num_classes])
