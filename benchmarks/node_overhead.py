@@ -77,15 +77,15 @@ def main() -> int:
     from insmapper_ros.bags import bag_topics, read_frames, read_rig
     from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
     from insmapper_ros.node.node import InsMapperNode
-    from insmapper_ros.node.replay import ReplayConfig, image_cameras, run_replay
-    from insmapper_ros.rig import NUSCENES_CAMERAS
+    from insmapper_ros.node.replay import ReplayConfig, run_replay
+    from insmapper_ros.rig import default_camera_order
+    from insmapper_ros.topics import image_cameras
 
     torch.set_num_threads(args.threads)
     loaded = load_mapper(args.checkpoint, args.preset, args.device, args.precision)
     timed = TimedMapper(loaded.mapper)
     present = set(image_cameras(list(bag_topics(args.bag))).values())
-    cameras = [c for c in NUSCENES_CAMERAS if c in present] + sorted(
-        present - set(NUSCENES_CAMERAS))
+    cameras = list(default_camera_order(present))
     # Warm-up call (first call allocates) on the bag's first frame, outside the node.
     rig = read_rig(args.bag, cameras)
     first = next(iter(read_frames(args.bag, cameras)))

@@ -35,12 +35,12 @@ import numpy as np
 import pyarrow.feather as feather
 import pyarrow.parquet as parquet
 
-from insmapper_ros.data.builtin_rigs import AV2_RING_CAMERAS, av2_ring_rig
+from insmapper_ros.data.builtin_rigs import av2_ring_rig
 from insmapper_ros.data.lane_graph import touching_chains
 from insmapper_ros.errors import CalibrationError, DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
 from insmapper_ros.polyline import drop_repeated_points, resample_polyline
-from insmapper_ros.rig import CameraModel, Rig
+from insmapper_ros.rig import AV2_RING_CAMERAS, CameraModel, Rig
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 from insmapper_ros.world import EgoPose, World
 

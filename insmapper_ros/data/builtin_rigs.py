@@ -18,7 +18,7 @@ import numpy as np
 
 from insmapper_ros.errors import CalibrationError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
-from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
+from insmapper_ros.rig import AV2_RING_CAMERAS, NUSCENES_CAMERAS, CameraModel, Rig
 
 NUSCENES_SIZE = (1600, 900)
 
@@ -50,11 +50,6 @@ NUSCENES_CALIBRATION: dict[str, tuple[tuple[float, ...], tuple[float, ...], floa
         (0.12280980120078765, -0.132400842670559, -0.7004305821388234, 0.690496031265798),
         1259.5137405846733, 807.2529053838625, 501.19579884916527),
 }
-
-AV2_RING_CAMERAS: tuple[str, ...] = (
-    'ring_front_center', 'ring_front_right', 'ring_front_left', 'ring_rear_left',
-    'ring_rear_right', 'ring_side_left', 'ring_side_right',
-)
 
 # sensor: (fx = fy, cx, cy, width, height, (qw, qx, qy, qz), (tx, ty, tz) ego <- camera).
 AV2_RING_CALIBRATION: dict[str, tuple] = {

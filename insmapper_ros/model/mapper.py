@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from insmapper_ros.devices import DEVICES
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.geometry import invert_transform
 from insmapper_ros.map_element import MapElement
@@ -41,7 +42,6 @@ from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
-DEVICES = ('auto', 'cpu', 'cuda')
 PRECISIONS = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
 
 

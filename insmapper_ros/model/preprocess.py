@@ -28,8 +28,7 @@ import torch
 from insmapper_ros.errors import CalibrationError, InputError
 from insmapper_ros.geometry import invert_transform
 from insmapper_ros.model.config import InputConfig
-
-_ORTHONORMAL_TOL = 1e-3
+from insmapper_ros.rig import check_extrinsics, check_intrinsics
 
 
 def validate_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
@@ -58,23 +57,8 @@ def validate_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray
             raise InputError(f'camera {i}: image must be HxWx3 RGB, got shape {image.shape}')
     ks, extrinsics = [], []
     for i, (k, t) in enumerate(zip(intrinsics, base_from_optical, strict=True)):
-        k = np.asarray(k, dtype=np.float64)
-        t = np.asarray(t, dtype=np.float64)
-        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
-            raise CalibrationError(f'camera {i}: invalid intrinsics {k.tolist()}')
-        if k[2].tolist() != [0.0, 0.0, 1.0]:
-            raise CalibrationError(f'camera {i}: intrinsics last row must be [0, 0, 1], '
-                                   f'got {k[2].tolist()}')
-        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
-            raise CalibrationError(f'camera {i}: invalid base_from_optical {t.tolist()}')
-        rotation = t[:3, :3]
-        if (t[3].tolist() != [0.0, 0.0, 0.0, 1.0]
-                or np.abs(rotation @ rotation.T - np.eye(3)).max() > _ORTHONORMAL_TOL
-                or np.linalg.det(rotation) < 0):
-            raise CalibrationError(f'camera {i}: base_from_optical is not a rigid transform: '
-                                   f'{t.tolist()}')
-        ks.append(k)
-        extrinsics.append(t)
+        ks.append(check_intrinsics(i, k))
+        extrinsics.append(check_extrinsics(i, t))
     return np.stack(ks), np.stack(extrinsics)
 
 

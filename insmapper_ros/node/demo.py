@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from insmapper_ros.devices import DEVICES
+
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAG = ROOT / 'bags' / 'sample_nuscenes'
 NODE_NAME = 'insmapper_node'
@@ -41,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--checkpoint', default='',
                    help="model checkpoint; '' = the bundled one (fresh weights if none)")
     p.add_argument('--preset', default='small', help='preset for fresh weights (default: small)')
-    p.add_argument('--device', default='auto', choices=('auto', 'cpu', 'cuda'))
+    p.add_argument('--device', default='auto', choices=DEVICES)
     p.add_argument('--threads', type=int, default=1,
                    help='CPU threads for the model (default 1: fastest on a small shared CPU)')
     p.add_argument('--out', type=Path, default=ROOT / 'out', help='output folder (replaced)')

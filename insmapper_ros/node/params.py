@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from insmapper_ros import topics as names
+from insmapper_ros.devices import DEVICES, PRECISIONS
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.online.sync import DEFAULT_MAX_LEAD_S, DEFAULT_SLOP_S
 from insmapper_ros.rig import NUSCENES_CAMERAS
@@ -23,8 +25,6 @@ from msg_conversions.image import DEFAULT_MAX_PIXELS
 TRANSPORTS = ('compressed', 'raw')
 CALIBRATION_SOURCES = ('tf', 'file')
 INPUT_QOS = ('sensor_data', 'reliable')
-DEVICES = ('auto', 'cpu', 'cuda')
-PRECISIONS = ('fp32', 'fp16', 'bf16')
 
 
 @dataclass(frozen=True)
@@ -51,10 +51,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('image_transport', 'compressed',
               "'compressed' (sensor_msgs/CompressedImage, JPEG or PNG) or 'raw' "
               '(sensor_msgs/Image).'),
-    ParamSpec('image_topic_format', '/cameras/{camera}/image_rect',
+    ParamSpec('image_topic_format', names.IMAGE_TOPIC_FORMAT,
               "Image topic with a '{camera}' placeholder; '/compressed' is appended for the "
               'compressed transport.'),
-    ParamSpec('camera_info_topic_format', '/cameras/{camera}/camera_info',
+    ParamSpec('camera_info_topic_format', names.CAMERA_INFO_TOPIC_FORMAT,
               "CameraInfo topic with a '{camera}' placeholder."),
     ParamSpec('input.qos', 'sensor_data',
               "QoS of the image and CameraInfo subscriptions: 'sensor_data' (best effort, "
@@ -216,7 +216,7 @@ class NodeParams:
     def image_topic(self, camera: str) -> str:
         """Image topic of ``camera`` for the configured transport."""
         topic = self.image_topic_format.format(camera=camera)
-        return topic + '/compressed' if self.image_transport == 'compressed' else topic
+        return topic + names.COMPRESSED_SUFFIX if self.image_transport == 'compressed' else topic
 
     def camera_info_topic(self, camera: str) -> str:
         """CameraInfo topic of ``camera``."""

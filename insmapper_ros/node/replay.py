@@ -36,7 +36,8 @@ from insmapper_ros.bags import bag_topics, iter_serialized
 from insmapper_ros.errors import DataError
 from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
 from insmapper_ros.online.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
-from insmapper_ros.rig import NUSCENES_CAMERAS
+from insmapper_ros.rig import default_camera_order
+from insmapper_ros.topics import image_cameras
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.types import rclpy_types, rosbags_types
 
@@ -51,8 +52,8 @@ class ReplayConfig:
         lockstep: wait for the node's output (or its reported skip) after each set.
         record: new bag for the node's outputs, or None.
         node_name: the mapper node's name (its output topics are ``/<name>/...``).
-        cameras: cameras of a set, reference first; None: the bag's image topics, in the
-            nuScenes model order.
+        cameras: cameras of a set, reference first; None: the bag's image topics, in
+            :func:`~insmapper_ros.rig.default_camera_order` (as ``bags.read_rig``).
         slop_s: the synchroniser's slop; use the node's ``sync.slop_s``.
         output_timeout_s: lockstep: longest wait for one output.
         discovery_timeout_s: longest wait for subscribers before starting.
@@ -134,16 +135,6 @@ def qos_from_bag(profiles: tuple[Qos, ...]) -> QoSProfile:
     durability = policy(DurabilityPolicy, q.durability, DurabilityPolicy.VOLATILE)
     return QoSProfile(history=history, depth=max(1, int(q.depth)), reliability=reliability,
                       durability=durability)
-
-
-def image_cameras(topics: list[str]) -> dict[str, str]:
-    """Image topic -> camera name for ``/cameras/<camera>/image_rect[/compressed]`` topics."""
-    out = {}
-    for topic in topics:
-        parts = topic.split('/')
-        if len(parts) >= 4 and parts[1] == 'cameras' and parts[3] == 'image_rect':
-            out[topic] = parts[2]
-    return out
 
 
 class Player(Node):
@@ -289,9 +280,7 @@ def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
          log: Callable[[str], None]) -> None:
     cams_by_topic = image_cameras(list(player.topics))
     present = set(cams_by_topic.values())
-    cameras = config.cameras or tuple(
-        [c for c in NUSCENES_CAMERAS if c in present]
-        + sorted(present - set(NUSCENES_CAMERAS)))
+    cameras = config.cameras or default_camera_order(present)
     if config.lockstep and (not cameras or not set(cameras) <= present):
         raise DataError(f'bag {str(config.bag)!r} has image topics for {sorted(present)}, '
                         f'lockstep needs {list(cameras)}')

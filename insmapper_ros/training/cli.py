@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from insmapper_ros.bags.frames import expand_bags
+from insmapper_ros.devices import TRAIN_PRECISIONS
 from insmapper_ros.errors import InsMapperError
 
 
@@ -64,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--checkpoint-every', type=int, help='override train.checkpoint_every')
     p.add_argument('--val-every', type=int, help='override train.val_every')
     p.add_argument('--log-every', type=int, help='override train.log_every')
-    p.add_argument('--precision', choices=('auto', 'fp32', 'bf16', 'fp16'),
+    p.add_argument('--precision', choices=TRAIN_PRECISIONS,
                    help='override train.precision')
     p.add_argument('--stop-at', type=int, default=None,
                    help='stop after this many total steps (the schedule keeps max_steps)')

@@ -21,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from insmapper_ros.devices import TRAIN_PRECISIONS as PRECISIONS
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.model.config import (
     PRESETS,
@@ -31,8 +32,6 @@ from insmapper_ros.model.config import (
     preset,
 )
 from insmapper_ros.model.config import _from_dict as _dataclass_from_dict
-
-PRECISIONS = ('auto', 'fp32', 'bf16', 'fp16')
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from insmapper_ros.devices import DEVICES
 from insmapper_ros.errors import ConfigError
 
 
@@ -53,7 +54,7 @@ def _device(name: str, local_rank: int) -> torch.device:
             raise ConfigError("device = 'cuda' but CUDA is not available")
         return torch.device('cuda', local_rank % torch.cuda.device_count())
     if name != 'cpu':
-        raise ConfigError(f"device = {name!r} is not one of ['auto', 'cpu', 'cuda']")
+        raise ConfigError(f'device = {name!r} is not one of {list(DEVICES)}')
     return torch.device('cpu')
 
 
@@ -96,15 +97,6 @@ def barrier(info: DistInfo) -> None:
     """Wait for every rank (no-op in a single process)."""
     if info.distributed:
         dist.barrier()
-
-
-def all_reduce_mean(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
-    """Mean of a tensor over ranks (a copy; the input itself in a single process)."""
-    if not info.distributed:
-        return values
-    out = values.detach().clone()
-    dist.all_reduce(out)
-    return out / info.world_size
 
 
 def cleanup(info: DistInfo) -> None:

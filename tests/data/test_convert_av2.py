@@ -12,9 +12,9 @@ import pytest
 from insmapper_ros.bags import bag_topics, iter_messages, read_ground_truth, read_rig
 from insmapper_ros.convert.convert_av2 import main, sample_stamps, scaled_rig
 from insmapper_ros.data.av2 import load_av2_map, load_av2_poses, load_av2_rig
-from insmapper_ros.data.builtin_rigs import AV2_RING_CAMERAS
 from insmapper_ros.data.ground_truth import GroundTruthBuilder
 from insmapper_ros.data.nuscenes_writer import interpolate_pose
+from insmapper_ros.rig import AV2_RING_CAMERAS
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.transform import transform_to_matrix
 

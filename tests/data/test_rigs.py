@@ -5,13 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from insmapper_ros.data.builtin_rigs import (
-    AV2_RING_CAMERAS,
-    av2_ring_rig,
-    nuscenes_rig,
-)
+from insmapper_ros.data.builtin_rigs import av2_ring_rig, nuscenes_rig
 from insmapper_ros.errors import CalibrationError
-from insmapper_ros.rig import NUSCENES_CAMERAS
+from insmapper_ros.rig import AV2_RING_CAMERAS, NUSCENES_CAMERAS
 
 AV2_CALIBRATION = (Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'av2'
                    / '7fab2350-7eaf-3b7e-a39d-6937a4c1bede' / 'calibration')
