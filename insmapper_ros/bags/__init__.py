@@ -15,6 +15,7 @@ from insmapper_ros.bags.frames import (
     expand_bags,
     read_frames,
     read_ground_truth,
+    read_map_elements,
     read_rig,
 )
 from insmapper_ros.bags.reader import (
@@ -29,5 +30,5 @@ from insmapper_ros.bags.writer import QOS_PROFILES, BagWriter
 __all__ = [
     'QOS_PROFILES', 'BagFrame', 'BagMessage', 'BagWriter', 'TopicInfo', 'bag_topics',
     'expand_bags', 'iter_messages', 'iter_serialized', 'read_frames', 'read_ground_truth',
-    'read_rig',
+    'read_map_elements', 'read_rig',
 ]

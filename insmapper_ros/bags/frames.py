@@ -1,9 +1,10 @@
 """Reading camera sets, calibration and map elements from recorded bags.
 
-:func:`read_rig` (calibration from ``camera_info`` and ``/tf_static``), :func:`read_ground_truth`
-(map elements of a topic) and :func:`read_frames`, which groups camera images into one set per
-sample for training and evaluation. A missing or malformed bag raises :class:`DataError` naming
-the path.
+:func:`read_rig` (calibration from ``camera_info`` and ``/tf_static``),
+:func:`read_map_elements` (the map elements of any topic, e.g. recorded predictions),
+:func:`read_ground_truth` (the bag's own ground truth) and :func:`read_frames`, which groups
+camera images into sets by the node's synchroniser for training and evaluation. A missing or
+malformed bag raises :class:`DataError` naming the path.
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ from insmapper_ros.bags.reader import (
 )
 from insmapper_ros.errors import CalibrationError, DataError
 from insmapper_ros.map_element import MapElement
-from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
+from insmapper_ros.online.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
+from insmapper_ros.rig import CameraModel, Rig, default_camera_order
 
-__all__ = ['BagFrame', 'expand_bags', 'read_frames', 'read_ground_truth', 'read_rig']
+__all__ = ['BagFrame', 'expand_bags', 'read_frames', 'read_ground_truth', 'read_map_elements',
+           'read_rig']
 
 
 def expand_bags(paths: Iterable[Path]) -> list[Path]:
@@ -54,24 +57,26 @@ def _stamp_ns(msg: Any) -> int:
     return stamp_to_ns(msg.header.stamp)
 
 
-def read_ground_truth(bag: str | Path,
-                      topic: str = names.GT_ELEMENTS_TOPIC) -> dict[int, list[MapElement]]:
-    """Ground truth per sample: header stamp (ns) -> elements in ``base_link``."""
+def read_map_elements(bag: str | Path, topic: str) -> dict[int, list[MapElement]]:
+    """The ``MapElementArray`` messages of one topic: header stamp (ns) -> elements.
+
+    Args:
+        bag: bag directory.
+        topic: e.g. the node's recorded ``/insmapper_node/map_elements`` (predictions) or
+            ``/ground_truth/map_elements``.
+
+    Returns:
+        Elements per message stamp, in the message's frame (``base_link``); empty when the
+        topic has no messages.
+    """
     from msg_conversions.map_elements import msg_to_elements
 
     return {_stamp_ns(m.msg): msg_to_elements(m.msg) for m in iter_messages(bag, [topic])}
 
 
-def _camera_of(topic: str) -> str | None:
-    """``/cameras/<cam>/image_rect[/compressed]`` or ``.../camera_info`` -> ``<cam>``."""
-    parts = topic.split('/')
-    if len(parts) >= 4 and parts[1] == 'cameras':
-        return parts[2]
-    return None
-
-
-def _is_image_topic(topic: str) -> bool:
-    return _camera_of(topic) is not None and '/image_rect' in topic
+def read_ground_truth(bag: str | Path) -> dict[int, list[MapElement]]:
+    """Ground truth per sample (``/ground_truth/map_elements``): stamp (ns) -> elements."""
+    return read_map_elements(bag, names.GT_ELEMENTS_TOPIC)
 
 
 def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 'bag') -> Rig:
@@ -82,8 +87,8 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
 
     Args:
         bag: bag directory.
-        cameras: camera order; default: every camera with camera_info, in the nuScenes or
-            AV2 ring model order, others after them sorted by name.
+        cameras: camera order; default: every camera with camera_info, in
+            :func:`~insmapper_ros.rig.default_camera_order`.
         name: rig name.
 
     Raises:
@@ -97,20 +102,18 @@ def read_rig(bag: str | Path, cameras: Iterable[str] | None = None, name: str = 
     infos: dict[str, Any] = {}
     reader = open_reader(bag)
     try:
-        info_topics = [c.topic for c in reader.connections if c.topic.endswith('/camera_info')]
+        info_topics = [c.topic for c in reader.connections
+                       if (cam := names.camera_of_topic(c.topic)) is not None
+                       and c.topic == names.camera_info_topic(cam)]
         for m in decoded_messages(reader, bag, [names.TF_STATIC_TOPIC, *info_topics],
                           default_types().typestore):
             if m.topic == names.TF_STATIC_TOPIC:
                 store.add_tf_message(m.msg)
-            elif _camera_of(m.topic) not in infos:
-                infos[_camera_of(m.topic)] = m.msg
+            elif names.camera_of_topic(m.topic) not in infos:
+                infos[names.camera_of_topic(m.topic)] = m.msg
     finally:
         reader.close()
-    from insmapper_ros.data.builtin_rigs import AV2_RING_CAMERAS
-
-    rank = {c: i for i, c in enumerate(NUSCENES_CAMERAS + AV2_RING_CAMERAS)}
-    order = (list(cameras) if cameras is not None
-             else sorted(infos, key=lambda c: (rank.get(c, len(rank)), c)))
+    order = list(cameras) if cameras is not None else default_camera_order(infos)
     models = []
     for cam in order:
         if cam not in infos:
@@ -130,8 +133,9 @@ class BagFrame:
     """One synchronised camera set of a bag, with what training and evaluation need.
 
     Attributes:
-        stamp_ns: the sample time: the matched ground truth's stamp, else the earliest image
-            stamp of the set.
+        stamp_ns: the sample time: the matched ground truth's stamp, else ``set_stamp_ns``.
+        set_stamp_ns: the set stamp the node gives this set (and its outputs): the reference
+            camera's image stamp (:class:`~insmapper_ros.online.sync.Synchronizer`).
         images: camera -> image message (``CompressedImage`` or ``Image``), as recorded.
         image_stamps_ns: camera -> the image's header stamp.
         map_from_base: (4, 4) ``map <- base_link`` from ``/tf`` at ``stamp_ns`` (nearest
@@ -142,6 +146,7 @@ class BagFrame:
     """
 
     stamp_ns: int
+    set_stamp_ns: int
     images: dict[str, Any]
     image_stamps_ns: dict[str, int]
     map_from_base: np.ndarray | None = None
@@ -172,24 +177,31 @@ class BagFrame:
             raise CalibrationError(f'camera {camera!r}: {err}') from err
 
 
-def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: float = 0.06,
-                gt_window_s: float = 0.1) -> Iterator[BagFrame]:
-    """Group a bag's images (with their camera_info) into one set per sample, in time order.
+def read_frames(bag: str | Path, cameras: Iterable[str] | None = None,
+                slop_s: float = DEFAULT_SLOP_S, gt_window_s: float = 0.1) -> Iterator[BagFrame]:
+    """Group a bag's images (with their camera_info) into camera sets by the node's rule.
 
-    Images are taken in stamp order, the newest per camera kept; a set is emitted as soon as
-    every camera has one and they span at most ``slop_s`` (the node's rule, docs/spec/ros.md
-    section 3); its images are then consumed. Each set is matched to the ground truth whose
-    stamp lies in ``[earliest - gt_window_s, latest]`` (nuScenes: the LIDAR_TOP sample time
-    7-49 ms before the images), closest first; each ground truth goes to one set only, the first
-    in time (with 12 Hz sweeps the next set is also within the window). One pass in log order:
-    a sample's ground truth and ``/tf`` must be logged no later than its last image, as the
-    converters write them.
+    The images go, in log order, through the node's own
+    :class:`~insmapper_ros.online.sync.Synchronizer` (same cameras, slop and queue; the first
+    camera is the reference), so training and evaluation see exactly the sets the node forms
+    when the bag is replayed (docs/spec/ros.md section 3), stamped alike (``set_stamp_ns``).
+    Each set is then matched to the ground truth whose stamp lies in
+    ``[earliest - gt_window_s, latest]`` of the set's image stamps (nuScenes: the LIDAR_TOP
+    sample time 7-49 ms before the images), closest to the set stamp first; each ground truth
+    goes to one set only, the first in time (with 12 Hz sweeps the next set is also within the
+    window). One pass in log order: a sample's ground truth and ``/tf`` must be logged no later
+    than its last image, as the converters write them.
 
     Args:
         bag: bag directory.
-        cameras: the cameras a set needs; default: every camera with an image topic.
-        slop_s: largest stamp spread of a set, seconds.
+        cameras: the cameras of a set, reference first; default: every camera with an image
+            topic, in :func:`~insmapper_ros.rig.default_camera_order` (the order
+            :func:`read_rig` and the replay use).
+        slop_s: largest stamp spread of a set, seconds (the node's ``sync.slop_s``).
         gt_window_s: how long before the set's first image its ground truth may be stamped.
+
+    Yields:
+        The sets in the order the synchroniser emits them (increasing set stamps).
 
     Raises:
         DataError: when the bag has no image topics (or none of ``cameras``).
@@ -205,33 +217,37 @@ def read_frames(bag: str | Path, cameras: Iterable[str] | None = None, slop_s: f
         reader.close()
 
 
+def _image_topic_per_camera(topics: Iterable[str]) -> dict[str, str]:
+    """Camera -> its image topic; the compressed one when a bag has both transports."""
+    by_camera: dict[str, str] = {}
+    found = names.image_cameras(topics)
+    for topic in sorted(found, key=lambda t: not t.endswith(names.COMPRESSED_SUFFIX)):
+        by_camera.setdefault(found[topic], topic)
+    return by_camera
+
+
 def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None,
                   slop_s: float, gt_window_s: float, msg_to_elements: Any,
                   transform_to_matrix: Any) -> Iterator[BagFrame]:
     """One pass in log order; ground truth and /tf precede the images of their sample."""
-    all_topics = [c.topic for c in reader.connections]
-    # One image topic per camera: the compressed one when a bag has both transports.
-    by_camera: dict[str, str] = {}
-    for t in sorted(all_topics, key=lambda t: not t.endswith('/compressed')):
-        if _is_image_topic(t):
-            by_camera.setdefault(_camera_of(t), t)
-    wanted = set(cameras) if cameras is not None else set(by_camera)
-    image_topics = [t for c, t in by_camera.items() if c in wanted]
-    if not image_topics or {_camera_of(t) for t in image_topics} != wanted:
-        raise DataError(f'bag {str(bag)!r} lacks image topics for cameras {sorted(wanted)}; '
-                        f'has {image_topics}')
-    slop_ns, window_ns = int(slop_s * 1e9), int(gt_window_s * 1e9)
+    by_camera = _image_topic_per_camera(c.topic for c in reader.connections)
+    order = tuple(cameras) if cameras is not None else default_camera_order(by_camera)
+    if not order or any(c not in by_camera for c in order):
+        raise DataError(f'bag {str(bag)!r} lacks image topics for cameras {sorted(order)}; '
+                        f'has {sorted(by_camera.values())}')
+    sync = Synchronizer(SyncConfig(order, slop_s))
+    window_ns = int(gt_window_s * 1e9)
+    image_topics = {by_camera[c]: c for c in order}
+    info_topics = {names.camera_info_topic(c): c for c in order}
     gt: dict[int, list[MapElement]] = {}
     pose_stamps: list[int] = []
     poses: list[np.ndarray] = []
-    latest: dict[str, tuple[int, Any]] = {}
     infos: dict[str, Any] = {}
     claimed: set[int] = set()
-    info_topics = [names.camera_info_topic(c) for c in wanted]
     topics = [*image_topics, *info_topics, names.GT_ELEMENTS_TOPIC, names.TF_TOPIC]
     for m in decoded_messages(reader, bag, topics, default_types().typestore):
         if m.topic in info_topics:
-            infos[_camera_of(m.topic)] = m.msg
+            infos[info_topics[m.topic]] = m.msg
             continue
         if m.topic == names.GT_ELEMENTS_TOPIC:
             gt[_stamp_ns(m.msg)] = msg_to_elements(m.msg)
@@ -242,23 +258,25 @@ def _group_frames(reader: Reader, bag: str | Path, cameras: Iterable[str] | None
                     pose_stamps.append(_stamp_ns(t))
                     poses.append(transform_to_matrix(t))
             continue
-        latest[_camera_of(m.topic)] = (_stamp_ns(m.msg), m.msg)
-        if len(latest) < len(wanted):
+        camera = image_topics[m.topic]
+        # The payload keeps the camera_info logged at or before this image.
+        synced = sync.add(camera, _stamp_ns(m.msg), (m.msg, infos.get(camera)), m.log_time_ns)
+        if synced is None:
             continue
-        stamps = [s for s, _ in latest.values()]
-        if max(stamps) - min(stamps) > slop_ns:
-            continue
-        stamp = min(stamps)
-        near = [g for g in gt if stamp - window_ns <= g <= max(stamps) and g not in claimed]
-        matched = min(near, key=lambda g: abs(g - stamp)) if near else None
+        first, last = min(synced.stamps_ns), max(synced.stamps_ns)
+        near = [g for g in gt if first - window_ns <= g <= last and g not in claimed]
+        matched = min(near, key=lambda g: (abs(g - synced.stamp_ns), g)) if near else None
+        stamp = synced.stamp_ns
         if matched is not None:
             claimed.add(matched)
             stamp = matched
         pose = None
         if pose_stamps:
             pose = poses[int(np.argmin(np.abs(np.asarray(pose_stamps) - stamp)))]
-        yield BagFrame(stamp, {c: msg for c, (_, msg) in latest.items()},
-                       {c: s for c, (s, _) in latest.items()}, pose,
-                       gt.get(matched) if matched is not None else None,
-                       {c: infos[c] for c in latest if c in infos})
-        latest = {}
+        payloads = dict(zip(synced.cameras, synced.messages, strict=True))
+        yield BagFrame(
+            stamp_ns=stamp, set_stamp_ns=synced.stamp_ns,
+            images={c: msg for c, (msg, _) in payloads.items()},
+            image_stamps_ns=dict(zip(synced.cameras, synced.stamps_ns, strict=True)),
+            map_from_base=pose, ground_truth=gt.get(matched) if matched is not None else None,
+            camera_infos={c: info for c, (_, info) in payloads.items() if info is not None})

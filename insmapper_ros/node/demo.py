@@ -92,12 +92,12 @@ def draw_pngs(bag: Path, predictions_bag: Path, out: Path, count: int) -> list[P
     """BEV PNGs of ``count`` frames spread over the replay."""
     import cv2
 
-    from insmapper_ros.bags import read_ground_truth
+    from insmapper_ros.bags import read_ground_truth, read_map_elements
     from insmapper_ros.evaluation.cli import match_by_stamp
     from insmapper_ros.visualize import draw_bev
 
     gt = read_ground_truth(bag)
-    pred = read_ground_truth(predictions_bag, PRED_TOPIC)
+    pred = read_map_elements(predictions_bag, PRED_TOPIC)
     pairs, _ = match_by_stamp(gt, pred, window_ns=100_000_000)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
