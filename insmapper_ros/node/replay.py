@@ -9,14 +9,25 @@ cameras and slop) over the image stamps it publishes; after the message that com
 waits until the node's ``~/map_elements`` output with that set's stamp arrives, so the node
 never drops a set and evaluation is deterministic. Before the first message it publishes
 ``/tf_static`` and every camera's first CameraInfo, so the first set never waits on them.
-``--record OUT`` writes the node's outputs to a new MCAP bag (:mod:`.record`).
+``--record OUT`` writes the node's outputs to a new MCAP bag (:mod:`.record`), atomically: a
+replay that fails leaves no recording under ``OUT``.
 
-Exit status: 0, or 1 when the bag cannot be read or, in lockstep, an output never came.
+Failing fast instead of waiting (issue 14 item 5): in lockstep the replay first waits at most
+``--discovery-timeout-s`` (20 s) for the node's ``~/map_elements`` publisher and fails naming
+the node when none appears; a camera topic the node subscribes to but the bag lacks is named
+before the first message; while it waits for an output it checks every
+:data:`PEER_CHECK_PERIOD_S` that the node is still there (and, in ``insmapper demo``, that its
+process is alive), so a node that dies ends the replay at once with its reason. A message that
+does not deserialise (bad CDR) ends it with the topic and log time.
+
+Exit status: 0, or 1 (one line on stderr) when the bag cannot be read, the node is absent or
+went away, or, in lockstep, an output never came.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -26,20 +37,24 @@ from pathlib import Path
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.node import Node, NodeNameNonExistentError
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos
 from tqdm import tqdm
 
 from insmapper_ros import topics as names
 from insmapper_ros.bags import bag_topics, iter_serialized
-from insmapper_ros.errors import DataError
+from insmapper_ros.errors import DataError, InsMapperError
+from insmapper_ros.node.errors import NodeUnavailableError
 from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
 from insmapper_ros.online.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
 from insmapper_ros.rig import default_camera_order
 from insmapper_ros.topics import image_cameras
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.types import rclpy_types, rosbags_types
+
+# How often a lockstep wait checks that the node is still there.
+PEER_CHECK_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -56,7 +71,8 @@ class ReplayConfig:
             :func:`~insmapper_ros.rig.default_camera_order` (as ``bags.read_rig``).
         slop_s: the synchroniser's slop; use the node's ``sync.slop_s``.
         output_timeout_s: lockstep: longest wait for one output.
-        discovery_timeout_s: longest wait for subscribers before starting.
+        discovery_timeout_s: longest wait for subscribers (and, in lockstep, for the node)
+            before starting.
         linger_s: without lockstep, how long to keep listening after the last message.
         progress: show a progress bar on stderr.
         max_sets: stop after this many synchronised sets (None: the whole bag).
@@ -161,6 +177,7 @@ class Player(Node):
         self.processing_ms: list[float] = []
         self.last_dropped = 'n/a'
         self.node_skipped = 0
+        self.node_sync_message = ''
         self.create_subscription(types.msg('insmapper_msgs/msg/MapElementArray'),
                                  f'/{config.node_name}/map_elements', self._on_output,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -177,6 +194,8 @@ class Player(Node):
         for status in msg.status:
             if not status.name.startswith(self.config.node_name):
                 continue
+            if status.name.endswith('synchronisation'):
+                self.node_sync_message = status.message
             for kv in status.values:
                 if kv.key == 'sets_dropped':
                     self.last_dropped = kv.value
@@ -185,20 +204,46 @@ class Player(Node):
                         self.node_skipped = int(kv.value)
                         self._cond.notify_all()
 
-    def wait_output(self, stamp_ns: int, timeout_s: float) -> str:
+    def wait_output(self, stamp_ns: int, timeout_s: float,
+                    check_peer: Callable[[], None]) -> str:
         """Block until the output stamped ``stamp_ns`` arrives or the node reports a skip.
+
+        Args:
+            stamp_ns: the set's stamp.
+            timeout_s: longest wait.
+            check_peer: called every :data:`PEER_CHECK_PERIOD_S` while waiting; raises when
+                the node is gone.
 
         Returns:
             ``'output'``, ``'skipped'`` (the node's ``sets_skipped`` diagnostic grew: it
             refused the set's input) or ``'timeout'``.
+
+        Raises:
+            NodeUnavailableError: from ``check_peer``.
         """
+        deadline = time.monotonic() + timeout_s
         with self._cond:
             skipped_before = self.node_skipped
-            self._cond.wait_for(lambda: stamp_ns in self.output_stamps
-                                or self.node_skipped > skipped_before, timeout_s)
-            if stamp_ns in self.output_stamps:
-                return 'output'
-            return 'skipped' if self.node_skipped > skipped_before else 'timeout'
+        while True:
+            with self._cond:
+                self._cond.wait_for(
+                    lambda: stamp_ns in self.output_stamps or self.node_skipped > skipped_before,
+                    max(0.0, min(PEER_CHECK_PERIOD_S, deadline - time.monotonic())))
+                if stamp_ns in self.output_stamps:
+                    return 'output'
+                if self.node_skipped > skipped_before:
+                    return 'skipped'
+            if time.monotonic() >= deadline:
+                return 'timeout'
+            check_peer()
+
+    def node_image_topics(self) -> list[str]:
+        """Camera image topics the mapper node subscribes to ([] until it is discovered)."""
+        try:
+            pairs = self.get_subscriber_names_and_types_by_node(self.config.node_name, '/')
+        except NodeNameNonExistentError:
+            return []
+        return sorted(image_cameras([topic for topic, _ in pairs]))
 
     def publish_clock(self, stamp_ns: int) -> None:
         """Publish ``/clock`` = ``stamp_ns``."""
@@ -206,14 +251,21 @@ class Player(Node):
         clock.clock.sec, clock.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
         self.clock_pub.publish(clock)
 
-    def wait_discovery(self, topics: list[str], timeout_s: float) -> list[str]:
-        """Wait until each topic has a subscriber; return the topics that still have none."""
+    def wait_discovery(self, topics: list[str], timeout_s: float,
+                       check_peer: Callable[[], None] | None = None) -> list[str]:
+        """Wait until each topic has a subscriber; return the topics that still have none.
+
+        Raises:
+            NodeUnavailableError: from ``check_peer``, called on each poll.
+        """
         deadline = time.monotonic() + timeout_s
         while True:
             waiting = [t for t in topics
                        if self.publishers_by_topic[t].get_subscription_count() == 0]
             if not waiting or time.monotonic() > deadline:
                 return waiting
+            if check_peer is not None:
+                check_peer()
             time.sleep(0.05)
 
 
@@ -234,21 +286,32 @@ def _prime(player: Player, log: Callable[[str], None]) -> None:
     time.sleep(0.5)  # let the node take them before the first image
 
 
-def run_replay(config: ReplayConfig, context=None,
-               log: Callable[[str], None] = print) -> ReplaySummary:
+def run_replay(config: ReplayConfig, context=None, log: Callable[[str], None] = print,
+               node_gone: Callable[[], str | None] | None = None) -> ReplaySummary:
     """Replay ``config.bag``; see the module docstring.
 
     Args:
         config: replay settings.
         context: rclpy context (initialised by the caller).
         log: where progress lines go.
+        node_gone: lockstep: returns why the node is gone (e.g. its process exited), or None
+            while it runs; polled with the ROS graph check.
 
     Raises:
-        DataError: when the bag cannot be read or has no camera the lockstep can follow.
+        DataError: when the bag cannot be read, a message does not deserialise, or the bag
+            lacks a camera the lockstep needs.
+        NodeUnavailableError: lockstep: no node appeared, or it went away.
+
+    On an error the recording (``config.record``) is discarded; on ``KeyboardInterrupt`` it
+    is finished with what arrived.
     """
     player = Player(config, context=context)
-    recorder = (Recorder(config.record, output_topics(config.node_name), use_sim_time=True,
-                         context=context) if config.record is not None else None)
+    try:
+        recorder = (Recorder(config.record, output_topics(config.node_name), use_sim_time=True,
+                             context=context) if config.record is not None else None)
+    except BaseException:
+        player.destroy_node()
+        raise
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(player)
     if recorder is not None:
@@ -256,17 +319,25 @@ def run_replay(config: ReplayConfig, context=None,
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     summary = ReplaySummary()
+    keep_recording = False
     try:
-        _run(player, config, summary, log)
+        _run(player, config, summary, log, node_gone)
         if not config.lockstep:
             time.sleep(config.linger_s)  # outputs of the last sets
+        keep_recording = True
+    except KeyboardInterrupt:
+        keep_recording = True  # the user stopped it: what was recorded is a complete bag
+        raise
     finally:
         summary.outputs = len(player.output_stamps)
         summary.processing_ms = list(player.processing_ms)
         summary.node_dropped = player.last_dropped
         if recorder is not None:
-            time.sleep(0.2)
-            recorder.close()
+            if keep_recording:
+                time.sleep(0.2)  # outputs still in flight
+                recorder.close()
+            else:
+                recorder.discard()
             summary.recorded = dict(recorder.counts)
         executor.shutdown(timeout_sec=2.0)
         spinner.join(2.0)
@@ -276,66 +347,147 @@ def run_replay(config: ReplayConfig, context=None,
     return summary
 
 
+def _peer_check(player: Player, config: ReplayConfig,
+                node_gone: Callable[[], str | None] | None) -> Callable[[], None]:
+    """A callable raising :class:`NodeUnavailableError` once the node is gone."""
+    topic = f'/{config.node_name}/map_elements'
+
+    def check() -> None:
+        reason = node_gone() if node_gone is not None else None
+        if reason:
+            raise NodeUnavailableError(reason)
+        if player.count_publishers(topic) == 0:
+            raise NodeUnavailableError(f'{config.node_name} went away: nothing publishes '
+                                       f'{topic} any more')
+    return check
+
+
+def _wait_for_node(player: Player, config: ReplayConfig,
+                   node_gone: Callable[[], str | None] | None) -> None:
+    """Lockstep: wait for the node's output publisher, at most ``discovery_timeout_s``."""
+    topic = f'/{config.node_name}/map_elements'
+    deadline = time.monotonic() + config.discovery_timeout_s
+    while player.count_publishers(topic) == 0:
+        reason = node_gone() if node_gone is not None else None
+        if reason:
+            raise NodeUnavailableError(reason)
+        if time.monotonic() > deadline:
+            domain = os.environ.get('ROS_DOMAIN_ID', '0')
+            raise NodeUnavailableError(
+                f'no node publishes {topic} after {config.discovery_timeout_s:g} s: start '
+                f'{config.node_name} (ROS_DOMAIN_ID {domain}) before a lockstep replay')
+        time.sleep(0.05)
+
+
+def _check_node_cameras(player: Player, config: ReplayConfig, check_peer: Callable[[], None],
+                        log: Callable[[str], None]) -> None:
+    """Lockstep: name the image topics the node subscribes to that the bag lacks.
+
+    Raises:
+        DataError: naming those topics and their cameras.
+        NodeUnavailableError: from ``check_peer``.
+    """
+    deadline = time.monotonic() + config.discovery_timeout_s
+    node_topics = player.node_image_topics()
+    while not node_topics and time.monotonic() < deadline:
+        check_peer()
+        time.sleep(0.05)
+        node_topics = player.node_image_topics()
+    if not node_topics:
+        log(f'warning: {config.node_name} subscribes to no camera image topic after '
+            f'{config.discovery_timeout_s:g} s')
+    missing = [t for t in node_topics if t not in player.topics]
+    if missing:
+        cameras = sorted(image_cameras(missing).values())
+        have = sorted(image_cameras(list(player.topics)).values())
+        raise DataError(f'bag {str(config.bag)!r} has no {", ".join(missing)}: '
+                        f'{config.node_name} waits for camera(s) {cameras}, the bag has '
+                        f'{have}')
+    player.wait_discovery(node_topics, config.discovery_timeout_s, check_peer)
+
+
+def _set_stamp_ns(config: ReplayConfig, topic: str, msgtype: str, log_time: int, raw: bytes,
+                  typestore) -> int:
+    """The header stamp of an image message, or :class:`DataError` for bad CDR."""
+    try:
+        return stamp_to_ns(typestore.deserialize_cdr(raw, msgtype).header.stamp)
+    except Exception as err:  # rosbags raises assorted errors for truncated CDR
+        raise DataError(f'bag {str(config.bag)!r}: {topic} message at {log_time} does not '
+                        f'deserialise as {msgtype}: {err!r}') from err
+
+
 def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
-         log: Callable[[str], None]) -> None:
+         log: Callable[[str], None], node_gone: Callable[[], str | None] | None) -> None:
     cams_by_topic = image_cameras(list(player.topics))
     present = set(cams_by_topic.values())
     cameras = config.cameras or default_camera_order(present)
     if config.lockstep and (not cameras or not set(cameras) <= present):
-        raise DataError(f'bag {str(config.bag)!r} has image topics for {sorted(present)}, '
-                        f'lockstep needs {list(cameras)}')
+        missing = sorted(set(cameras) - present) or ['any camera']
+        raise DataError(f'bag {str(config.bag)!r} has no image topic for {missing} (it has '
+                        f'{sorted(present)}); lockstep needs {list(cameras)}')
     sync = Synchronizer(SyncConfig(tuple(cameras), config.slop_s)) if cameras else None
     typestore = rosbags_types().typestore
-    missing = player.wait_discovery(list(cams_by_topic), config.discovery_timeout_s)
-    if missing:
-        log(f'warning: no subscriber on {missing} after {config.discovery_timeout_s} s')
+    check_peer = _peer_check(player, config, node_gone)
     if config.lockstep:
-        deadline = time.monotonic() + config.discovery_timeout_s
-        topic = f'/{config.node_name}/map_elements'
-        while player.count_publishers(topic) == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _wait_for_node(player, config, node_gone)
+        _check_node_cameras(player, config, check_peer, log)
         _prime(player, log)
+    else:
+        missing = player.wait_discovery(list(cams_by_topic), config.discovery_timeout_s)
+        if missing:
+            log(f'warning: no subscriber on {missing} after {config.discovery_timeout_s} s')
     total = sum(info.count for info in player.topics.values())
     bar = tqdm(total=total, unit='msg', disable=not config.progress, file=sys.stderr)
     start_wall, first_log = time.monotonic(), None
     began = start_wall
-    for topic, msgtype, log_time, raw in iter_serialized(config.bag):
-        if config.max_sets is not None and summary.sets >= config.max_sets:
-            break
-        if first_log is None:
-            first_log = log_time
-        if config.rate > 0:
-            delay = start_wall + (log_time - first_log) / 1e9 / config.rate - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-        player.publish_clock(log_time)
-        player.publishers_by_topic[topic].publish(raw)
-        summary.messages += 1
-        bar.update(1)
-        camera = cams_by_topic.get(topic)
-        if sync is None or camera not in sync.cameras:
-            continue
-        stamp = stamp_to_ns(typestore.deserialize_cdr(raw, msgtype).header.stamp)
-        synced = sync.add(camera, stamp, None, time.monotonic_ns())
-        if synced is None:
-            continue
-        summary.sets += 1
-        summary.set_stamps_ns.append(synced.stamp_ns)
-        if config.lockstep:
-            start_wait = time.monotonic()
-            result = player.wait_output(synced.stamp_ns, config.output_timeout_s)
-            # Keep the bag's pacing from racing ahead after a slow inference.
-            start_wall += time.monotonic() - start_wait
-            if result == 'skipped':
-                summary.skipped_sets += 1
-                log(f'warning: the node skipped set {synced.stamp_ns} (bad input: see its log '
-                    'and /diagnostics)')
-            elif result == 'timeout':
-                summary.missing_outputs += 1
-                log(f'warning: no output for set {synced.stamp_ns} within '
-                    f'{config.output_timeout_s} s')
+    try:
+        for topic, msgtype, log_time, raw in iter_serialized(config.bag):
+            if config.max_sets is not None and summary.sets >= config.max_sets:
+                break
+            if first_log is None:
+                first_log = log_time
+            if config.rate > 0:
+                delay = start_wall + (log_time - first_log) / 1e9 / config.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            camera = cams_by_topic.get(topic)
+            stamp = (_set_stamp_ns(config, topic, msgtype, log_time, raw, typestore)
+                     if sync is not None and camera in sync.cameras else None)
+            player.publish_clock(log_time)
+            player.publishers_by_topic[topic].publish(raw)
+            summary.messages += 1
+            bar.update(1)
+            if stamp is None:
+                continue
+            synced = sync.add(camera, stamp, None, time.monotonic_ns())
+            if synced is None:
+                continue
+            summary.sets += 1
+            summary.set_stamps_ns.append(synced.stamp_ns)
+            if config.lockstep:
+                start_wait = time.monotonic()
+                result = player.wait_output(synced.stamp_ns, config.output_timeout_s,
+                                            check_peer)
+                # Keep the bag's pacing from racing ahead after a slow inference.
+                start_wall += time.monotonic() - start_wait
+                _note(result, synced.stamp_ns, config, summary, player, log)
+    finally:
+        bar.close()
     summary.wall_s = time.monotonic() - began
-    bar.close()
+
+
+def _note(result: str, stamp_ns: int, config: ReplayConfig, summary: ReplaySummary,
+          player: Player, log: Callable[[str], None]) -> None:
+    """Count and report a lockstep set that got no output."""
+    if result == 'skipped':
+        summary.skipped_sets += 1
+        log(f'warning: the node skipped set {stamp_ns} (bad input: see its log and '
+            '/diagnostics)')
+    elif result == 'timeout':
+        summary.missing_outputs += 1
+        says = f' (the node says: {player.node_sync_message})' if player.node_sync_message \
+            else ''
+        log(f'warning: no output for set {stamp_ns} within {config.output_timeout_s} s{says}')
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -352,6 +504,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--timeout-s', type=float, default=60.0,
                         help='lockstep: longest wait for one output')
     parser.add_argument('--max-sets', type=int, help='stop after this many synchronised sets')
+    parser.add_argument('--discovery-timeout-s', type=float, default=20.0,
+                        help='longest wait for subscribers and, with --lockstep, for the node '
+                             '(default 20)')
     parser.add_argument('--no-progress', action='store_true')
     return parser
 
@@ -363,11 +518,12 @@ def main(argv: list[str] | None = None) -> int:
                           record=args.record, node_name=args.node_name,
                           cameras=tuple(args.cameras) if args.cameras else None,
                           slop_s=args.slop_s, output_timeout_s=args.timeout_s,
+                          discovery_timeout_s=args.discovery_timeout_s,
                           progress=not args.no_progress, max_sets=args.max_sets)
     rclpy.init(args=['insmapper_replay'])
     try:
         summary = run_replay(config)
-    except DataError as err:
+    except InsMapperError as err:
         print(f'insmapper replay: {err}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
