@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from types import FrameType
 
 import rclpy
@@ -23,11 +24,15 @@ from insmapper_ros.node.errors import NodeStartError
 
 
 def _log_further_signals(logger_name: str) -> None:
-    """From now on SIGINT and SIGTERM only log (to ``logger_name``) that shutdown is under way."""
+    """From now on SIGINT and SIGTERM only print that shutdown is under way.
+
+    Printed to stderr in the node log's format rather than logged: the context is shut down, so
+    rclpy's logger would also fail to publish to ``/rosout`` and say so.
+    """
     def handler(signum: int, frame: FrameType | None) -> None:
-        rclpy.logging.get_logger(logger_name).warning(
-            f'{signal.Signals(signum).name} again: already shutting down, waiting for the '
-            'running inference to finish')
+        print(f'[WARN] [{time.time():.9f}] [{logger_name}]: {signal.Signals(signum).name} '
+              'again: already shutting down, waiting for the running inference to finish',
+              file=sys.stderr, flush=True)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)

@@ -122,7 +122,7 @@ def test_zero_stamp_is_a_bad_stamp_of_cam_back_not_waiting_for_cam_front(harness
     (np.array([[1e-300, 0, 16], [0, 20.0, 12], [0, 0, 1]]), 'fx', 'focal lengths'),
     (np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, 0]]), 'k[8]', 'last row'),
 ])
-def test_absurd_camera_info_is_refused_naming_the_camera(harness, caplog, k, value, fragment):
+def test_absurd_camera_info_is_refused_naming_the_camera(harness, k, value, fragment):
     h = harness
     h.publish_info('cam_back', k=k)
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 1, f'{value} refused')
