@@ -207,3 +207,30 @@ def test_two_nodes_with_the_same_name_warn(harness):
     finally:
         twin.destroy_node()
     h.wait_for(lambda: h.node.health().same_name_nodes == 1, 'twin gone', 30.0)
+
+
+def test_reliable_input_receives_every_large_raw_image():
+    # Issue 14 item 3: 1 MB rgb8 images travel as many DDS fragments; with input.qos reliable
+    # none is lost (best effort received 16 of 60 in the fault campaign).
+    from msg_conversions.image import rgb_to_image_msg
+
+    width, height, frames = 640, 544, 6
+    h = Harness(FakeMapper(), params={'image_transport': 'raw', 'input.qos': 'reliable'})
+    try:
+        h.publish_tf()
+        for cam in CAMS:
+            h.publish_info(cam, width=width, height=height)
+        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        rgb = np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
+        stamps = []
+        for k in range(frames):  # published back to back, without waiting for outputs
+            stamp = T0 + k * PERIOD_NS
+            stamps.append(stamp)
+            h.publish_frame(k, replace={c: rgb_to_image_msg(rgb, h.types, stamp, f'{c}_optical')
+                                        for c in CAMS})
+        h.wait_for(lambda: h.node._sync.received == {c: frames for c in CAMS},
+                   'every image received', timeout_s=60.0)
+        h.wait_output(stamps[-1], timeout_s=30.0)
+        assert h.node.health().sets_formed == frames
+    finally:
+        h.close()
