@@ -59,7 +59,7 @@ TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL,
                            history=HistoryPolicy.KEEP_LAST)
 # input.qos -> the image and CameraInfo subscription profile (docs/node.md, Input QoS).
-INPUT_QOS = {
+INPUT_QOS_PROFILES = {
     'sensor_data': qos_profile_sensor_data,
     'reliable': QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST),
@@ -160,7 +160,7 @@ class InsMapperNode(Node):
                                      if p.image_transport == 'compressed'
                                      else 'sensor_msgs/msg/Image')
         info_type = self._types.msg('sensor_msgs/msg/CameraInfo')
-        qos = INPUT_QOS[p.input_qos]
+        qos = INPUT_QOS_PROFILES[p.input_qos]
         for cam in p.cameras:
             self.create_subscription(image_type, p.image_topic(cam), self._image_cb(cam), qos,
                                      event_callbacks=self._qos_events(cam, p.image_topic(cam)))
