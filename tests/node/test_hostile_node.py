@@ -32,7 +32,9 @@ GIB = 1 << 30
 
 @pytest.fixture
 def harness():
-    h = Harness(FakeMapper())
+    # Reliable input (the harness publishes reliable), so exact fault counts cannot be thinned
+    # by a lost sample; tests/node/test_node_faults.py covers the default sensor-data QoS.
+    h = Harness(FakeMapper(), params={'input.qos': 'reliable'})
     h.setup_calibration()
     yield h
     h.close()
@@ -109,9 +111,10 @@ def test_zero_stamp_is_a_bad_stamp_of_cam_back_not_waiting_for_cam_front(harness
     h.image_pubs['cam_front'].publish(h.image_msg('cam_front', T0 + PERIOD_NS))
     h.image_pubs['cam_back'].publish(h.image_msg('cam_back', 0))
     h.wait_for(lambda: fault_count(h, 'fault/stamp/cam_back') == 1, 'bad stamp counted')
+    # Not "waiting for cam_front": its image is kept, cam_back's is the one missing.
+    h.wait_for(lambda: h.node.health().waiting_for == ('cam_back',), 'waiting for cam_back')
     health = h.node.health()
     assert 'cam_back' in health.last_failure and 'bad stamp 0' in health.last_failure
-    assert health.waiting_for == ('cam_back',)
     assert health.faults.get('sync/time_jump', 0) == 0
     h.image_pubs['cam_back'].publish(h.image_msg('cam_back', T0 + PERIOD_NS))
     h.wait_output(T0 + PERIOD_NS)
