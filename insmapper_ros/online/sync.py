@@ -28,6 +28,10 @@ Policy (neither of ``message_filters``' two ApproximateTime algorithms):
   the last set *and* the other cameras agree: the queues and the last set are forgotten. One
   camera alone that far behind is only late, so a single bad stamp cannot reset the others.
 
+A message is judged against the other cameras only when it does not follow its own camera's
+last judged message consistently (its stamp advanced by no more than the receipt time plus
+``max_lead_s``): in a stream that is self-consistent nothing is judged, so a replay faster than
+real time or a camera whose images the caller takes late does not make the others "lead".
 "The other cameras" at a message's arrival is the lower median, over the other cameras heard
 from, of each one's latest stamp advanced by the receipt time elapsed since it arrived (so a
 camera that has gone silent does not hold the present back). With two cameras it is the other
@@ -47,6 +51,7 @@ The class is not thread-safe; the node calls it from its subscription callbacks 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -176,11 +181,12 @@ class SyncFailure:
 
 @dataclass(frozen=True)
 class _Entry:
-    """A queued message."""
+    """A queued message; ``judged`` once it was checked against the other cameras' present."""
 
     stamp_ns: int
     receipt_ns: int
     message: Any = field(compare=False)
+    judged: bool = field(default=True, compare=False)
 
 
 def _stamp_of(entry: _Entry) -> int:
@@ -210,6 +216,9 @@ class Synchronizer:
         # stamp, against which a jump back is judged.
         self._latest: dict[str, tuple[int, int]] = {}
         self._latest_any: dict[str, tuple[int, int]] = {}
+        # Per camera (stamp_ns, receipt_ns) of its latest judged, accepted message: a message
+        # that follows it consistently needs no judging against the other cameras.
+        self._reference: dict[str, tuple[int, int]] = {}
         self.late: dict[str, int] = {c: 0 for c in config.cameras}
         self.leading: dict[str, int] = {c: 0 for c in config.cameras}
         self.bad_stamps: dict[str, int] = {c: 0 for c in config.cameras}
@@ -239,6 +248,7 @@ class Synchronizer:
         for cam in self.cameras:
             self._queues[cam].clear()
             self._last_emitted[cam] = None
+        self._reference.clear()
 
     def add(self, camera: str, stamp_ns: int, message: Any, receipt_ns: int) -> SyncedSet | None:
         """Add one message; return the set it completes, or None.
@@ -263,7 +273,10 @@ class Synchronizer:
             self._failures.append(SyncFailure(stamp_ns, bad_stamp=(camera,)))
             return None
         self._latest_any[camera] = (stamp_ns, receipt_ns)
-        present = self._present_ns(self._latest, camera, receipt_ns)
+        reference = self._reference.get(camera)
+        consistent = reference is not None and (
+            (stamp_ns - reference[0]) - (receipt_ns - reference[1]) <= self._max_lead_ns)
+        present = None if consistent else self._present_ns(self._latest, camera, receipt_ns)
         if present is not None and stamp_ns - present > self._max_lead_ns:
             self._latest[camera] = (stamp_ns, receipt_ns)
             self._drop_leading(camera, stamp_ns, stamp_ns - present)
@@ -281,12 +294,16 @@ class Synchronizer:
             self._failures.append(SyncFailure(stamp_ns, late=(camera,), last_set_ns=last))
             return None
         self._latest[camera] = (stamp_ns, receipt_ns)
+        judged = consistent or present is not None
+        if judged:
+            self._reference[camera] = (stamp_ns, receipt_ns)
+        entry = _Entry(stamp_ns, receipt_ns, message, judged)
         queue = self._queues[camera]
         stamps = [e.stamp_ns for e in queue]
         if stamp_ns in stamps:  # a duplicate stamp replaces the queued message
-            queue[stamps.index(stamp_ns)] = _Entry(stamp_ns, receipt_ns, message)
+            queue[stamps.index(stamp_ns)] = entry
         else:
-            bisect.insort(queue, _Entry(stamp_ns, receipt_ns, message), key=_stamp_of)
+            bisect.insort(queue, entry, key=_stamp_of)
         # Leading messages go first, so a full queue never evicts a good one in their place.
         self._drop_queued_leading(receipt_ns)
         while len(queue) > self._config.queue_size:
@@ -339,14 +356,19 @@ class Synchronizer:
         self._failures.append(SyncFailure(stamp_ns, leading=(camera,), lead_ns=lead_ns))
 
     def _drop_queued_leading(self, receipt_ns: int) -> None:
-        """Drop queued messages that lead the other cameras (queued before they were heard)."""
+        """Judge the messages queued before any other camera was heard; drop those leading."""
         for cam, queue in self._queues.items():
+            if all(e.judged for e in queue):
+                continue
             present = self._present_ns(self._latest, cam, receipt_ns)
             if present is None:
                 continue
-            while queue and queue[-1].stamp_ns - present > self._max_lead_ns:
-                dropped = queue.pop()
-                self._drop_leading(cam, dropped.stamp_ns, dropped.stamp_ns - present)
+            for entry in [e for e in queue if not e.judged]:
+                queue.remove(entry)
+                if entry.stamp_ns - present > self._max_lead_ns:
+                    self._drop_leading(cam, entry.stamp_ns, entry.stamp_ns - present)
+                else:
+                    bisect.insort(queue, dataclasses.replace(entry, judged=True), key=_stamp_of)
 
     def _fail(self, stamp_ns: int) -> None:
         self.failed_sets += 1

@@ -217,6 +217,27 @@ def test_a_silent_camera_does_not_make_the_others_lead():
     assert f.sets[-1] == stamp
 
 
+def test_a_fast_replay_with_one_camera_taken_late_drops_nothing_as_leading():
+    # 30x real time; cam_back's images stop for 40 frames (4 s of stamps, 0.13 s of receipt
+    # time), as when an overloaded node takes them late, then arrive in a burst.
+    f = Feeder(make_sync())
+    receipt = 0
+    for k in range(50):
+        receipt = k * PERIOD_NS // 30
+        f.add('cam_front', T0 + k * PERIOD_NS, receipt=receipt)
+        f.add('cam_back', T0 + k * PERIOD_NS, receipt=receipt)
+    for k in range(50, 90):
+        f.add('cam_front', T0 + k * PERIOD_NS, receipt=k * PERIOD_NS // 30)
+    for k in range(50, 90):
+        f.add('cam_back', T0 + k * PERIOD_NS, receipt=90 * PERIOD_NS // 30 + k)
+    for k in range(90, 100):
+        receipt = k * PERIOD_NS // 30 + MS
+        f.add('cam_front', T0 + k * PERIOD_NS, receipt=receipt)
+        f.add('cam_back', T0 + k * PERIOD_NS, receipt=receipt)
+    assert f.sync.leading == {'cam_front': 0, 'cam_back': 0}
+    assert f.sets[-1] == T0 + 99 * PERIOD_NS and len(f.sets) >= 60
+
+
 def test_all_cameras_jumping_forward_lose_at_most_one_set():
     f = Feeder(make_sync())
     f.frame(0)
