@@ -27,7 +27,6 @@
        (`pip install -e .` in this folder installs all of them, see setup.py). -->
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>ament_flake8</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

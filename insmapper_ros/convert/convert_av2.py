@@ -33,15 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
+from insmapper_ros.convert.cli import add_bag_output_flags, run_conversions
 from insmapper_ros.convert.scene_bag import (
     SceneImage,
     SceneSample,
     SceneSummary,
     file_reader,
-    print_summary,
     write_scene_bag,
 )
-from insmapper_ros.errors import DataError, InsMapperError
+from insmapper_ros.errors import DataError
 from insmapper_ros.rig import CameraModel, Rig
 
 REFERENCE_CAMERA = 'ring_front_center'
@@ -227,40 +227,28 @@ def build_parser() -> argparse.ArgumentParser:
                         help='--render: image scale of the log calibration (0.5)')
     parser.add_argument('--quality', type=int, default=90, help='--render: JPEG quality')
     parser.add_argument('--seed', type=int, default=0, help='--render: render seed')
-    parser.add_argument('--no-ground-truth', action='store_true', help='no /ground_truth/*')
-    parser.add_argument('--strict', action='store_true',
-                        help='fail on a missing or corrupt image instead of skipping it')
-    parser.add_argument('--overwrite', action='store_true', help='replace existing bags')
-    parser.add_argument('--quiet', action='store_true', help='no progress bar')
+    add_bag_output_flags(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the converter; returns the exit status (0 ok, 1 error)."""
-    from tqdm import tqdm
-
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.bag_name is not None and len(args.logs) != 1:
         parser.error('--bag-name needs exactly one log')
-    summaries = []
-    try:
-        with tqdm(unit='img', disable=args.quiet, file=sys.stderr) as bar:
-            for log in args.logs:
-                bar.set_description(log.name)
-                summaries.append(convert_av2_log(
-                    log, args.out / (args.bag_name or log.name), render=args.render,
-                    interval_s=args.interval,
-                    max_offset_s=args.max_offset, all_images=args.all_images,
-                    max_samples=args.max_samples, scale=args.scale, quality=args.quality,
-                    seed=args.seed, ground_truth=not args.no_ground_truth, strict=args.strict,
-                    overwrite=args.overwrite, progress=bar.update))
-    except InsMapperError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 1
-    for summary in summaries:
-        print_summary(summary)
-    return 0
+
+    def convert(i: int, progress: Callable[[int], None]) -> SceneSummary:
+        log = args.logs[i]
+        return convert_av2_log(
+            log, args.out / (args.bag_name or log.name), render=args.render,
+            interval_s=args.interval, max_offset_s=args.max_offset, all_images=args.all_images,
+            max_samples=args.max_samples, scale=args.scale, quality=args.quality,
+            seed=args.seed, ground_truth=not args.no_ground_truth, strict=args.strict,
+            overwrite=args.overwrite, progress=progress)
+
+    return run_conversions(lambda: ([log.name for log in args.logs], None), convert,
+                           args.quiet)
 
 
 if __name__ == '__main__':

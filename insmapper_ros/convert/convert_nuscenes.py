@@ -22,12 +22,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from insmapper_ros.convert.cli import add_bag_output_flags, run_conversions
 from insmapper_ros.convert.scene_bag import (
     SceneImage,
     SceneSample,
     SceneSummary,
     file_reader,
-    print_summary,
     write_scene_bag,
 )
 from insmapper_ros.data.nuscenes_source import (
@@ -106,39 +106,28 @@ def build_parser() -> argparse.ArgumentParser:
                         help='output folder; each scene becomes <out>/<scene name>/')
     parser.add_argument('--sweeps', action='store_true',
                         help='also convert the non-keyframe camera images (12 Hz)')
-    parser.add_argument('--no-ground-truth', action='store_true',
-                        help='do not write /ground_truth/* (no map expansion needed)')
-    parser.add_argument('--strict', action='store_true',
-                        help='fail on the first missing or corrupt image instead of skipping')
-    parser.add_argument('--overwrite', action='store_true', help='replace existing bags')
-    parser.add_argument('--quiet', action='store_true', help='no progress bar')
+    add_bag_output_flags(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the converter; returns the exit status (0 ok, 1 error)."""
-    from tqdm import tqdm
-
     args = build_parser().parse_args(argv)
-    try:
+    nusc, names = None, []
+
+    def plan() -> tuple[list[str], int]:
+        nonlocal nusc, names
         nusc = open_nuscenes(args.dataroot, args.version)
         names = args.scenes or [s['name'] for s in nusc.scene]
         scenes = [find_scene(nusc, name) for name in names]
-        total = sum(_image_count(nusc, s, args.sweeps) for s in scenes)
-        summaries = []
-        with tqdm(total=total, unit='img', disable=args.quiet, file=sys.stderr) as bar:
-            for name in names:
-                bar.set_description(name)
-                summaries.append(convert_scene(
-                    nusc, name, args.out / name, sweeps=args.sweeps,
-                    ground_truth=not args.no_ground_truth, strict=args.strict,
-                    overwrite=args.overwrite, progress=bar.update))
-    except DataError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 1
-    for summary in summaries:
-        print_summary(summary)
-    return 0
+        return names, sum(_image_count(nusc, s, args.sweeps) for s in scenes)
+
+    def convert(i: int, progress: Callable[[int], None]) -> SceneSummary:
+        return convert_scene(nusc, names[i], args.out / names[i], sweeps=args.sweeps,
+                             ground_truth=not args.no_ground_truth, strict=args.strict,
+                             overwrite=args.overwrite, progress=progress)
+
+    return run_conversions(plan, convert, args.quiet)
 
 
 def _image_count(nusc, scene: dict, sweeps: bool) -> int:

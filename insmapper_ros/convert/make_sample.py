@@ -56,12 +56,7 @@ def make_sample(out_bag: Path, dataset_dir: Path, *, seed: int = DEFAULT_SEED,
         raise DataError(f'bag {str(out_bag)!r} already exists (pass overwrite / --overwrite)')
     rig = nuscenes_rig(width, height)
     world = generate_world(seed, rig, num_poses=num_samples, interval_s=0.5, kind=kind)
-    renderer = Renderer(rig)
-
-    def render(map_from_base, camera, frame_seed):
-        return renderer.render_camera(world.vector_map, map_from_base, camera.name, frame_seed,
-                                      ground_height=world.ground_height, scene_seed=seed)
-
+    render = Renderer(rig).render_fn(world.vector_map, seed, world.ground_height)
     write_nuscenes(world, dataset_dir, render, version='v1.0-mini', location='boston-seaport',
                    sweeps_per_sample=sweeps_per_sample, jpeg_quality=quality, seed=seed,
                    progress=progress)

@@ -130,8 +130,3 @@ def touching_chains(lines: list[np.ndarray], tol_m: float = 0.01) -> list[list[t
 
     return chain_edges([(key(line[0]), key(line[-1])) for line in lines])
 
-
-def merge_touching(lines: list[np.ndarray], tol_m: float = 0.01) -> list[np.ndarray]:
-    """:func:`touching_chains` joined into polylines, (M, 2) float64 each."""
-    return [_chain_points([np.asarray(x, dtype=np.float64) for x in lines], chain)
-            for chain in touching_chains(lines, tol_m)]

@@ -34,7 +34,7 @@ import numpy as np
 
 from insmapper_ros.errors import CalibrationError, DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
-from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel, Rig
+from insmapper_ros.rig import NUSCENES_CAMERAS, CameraModel
 from insmapper_ros.vector_map import Lane, PaintedLine, VectorMap
 
 LANE_RESOLUTION_M = 0.5
@@ -204,12 +204,6 @@ def iter_sweep_images(nusc, scene: dict) -> list[CameraImage]:
                 break
             sd = nusc.get('sample_data', sd['next'])
     return sorted(images, key=lambda im: (im.stamp_ns, im.camera))
-
-
-def scene_rig(nusc, scene: dict) -> Rig:
-    """The camera rig of a scene's first sample, in the dataset's channel order."""
-    sample = next(iter_samples(nusc, scene))
-    return Rig(f'nuscenes-{scene["name"]}', tuple(im.camera_model for im in sample.images))
 
 
 def _parse_segment_type(segment_type: str) -> PaintedLine | None:

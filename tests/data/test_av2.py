@@ -1,4 +1,8 @@
-"""Argoverse 2 source: synthetic files in the real layout, and the real logs when present."""
+"""Argoverse 2 source: synthetic files in the real layout, and the real logs when present.
+
+Without the real logs, the whole-log test runs on the stand-in log :mod:`av2_fixture` makes
+from the repository's own data.
+"""
 
 import collections
 import json
@@ -8,6 +12,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
 import pytest
+from av2_fixture import write_av2_log
 
 from insmapper_ros.data.av2 import (
     lane_center,
@@ -184,9 +189,11 @@ def test_ground_height_fills_holes_and_clamps(tmp_path):
         load_av2_ground_height(tmp_path / 'nowhere')
 
 
-@needs_av2
-@pytest.mark.parametrize('log_dir', LOGS, ids=[p.name[:8] for p in LOGS])
-def test_real_logs_give_ground_truth_for_every_sampled_pose(log_dir):
+@pytest.mark.parametrize('log_dir', [*LOGS, None],
+                         ids=[*(p.name[:8] for p in LOGS), 'repository-fixture'])
+def test_logs_give_ground_truth_for_every_sampled_pose(log_dir, tmp_path):
+    if log_dir is None:
+        log_dir = write_av2_log(tmp_path)
     world = load_av2_log(log_dir)
     assert len(world.poses) >= 20
     assert len(world.rig.cameras) == 7

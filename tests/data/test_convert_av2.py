@@ -1,4 +1,8 @@
-"""AV2 -> bag on a log in AV2's real layout (real map, poses, calibration; synthetic JPEGs)."""
+"""AV2 -> bag on a log in AV2's real layout (map, poses, calibration; synthetic JPEGs).
+
+The log is the real one in ``../shared/data/av2`` when present, else the stand-in that
+:mod:`av2_fixture` makes from the repository's own data, so these tests run on a clone too.
+"""
 
 import contextlib
 import io
@@ -8,8 +12,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from av2_fixture import write_av2_log
 
-from insmapper_ros.bags import bag_topics, iter_messages, read_ground_truth, read_rig
+from insmapper_ros.bags import (
+    bag_topics,
+    iter_messages,
+    iter_serialized,
+    read_ground_truth,
+    read_rig,
+)
 from insmapper_ros.convert.convert_av2 import main, sample_stamps, scaled_rig
 from insmapper_ros.data.av2 import load_av2_map, load_av2_poses, load_av2_rig
 from insmapper_ros.data.ground_truth import GroundTruthBuilder
@@ -32,12 +43,20 @@ def _run(argv):
     return code, out.getvalue(), err.getvalue()
 
 
-def make_sensor_log(root: Path, seconds: float = 1.6) -> Path:
-    """The real log's map, poses and calibration plus 20 Hz ring-camera JPEGs (tiny)."""
-    log = root / SENSOR_LOG.name
+@pytest.fixture(scope='module')
+def source_log(tmp_path_factory) -> Path:
+    """The real AV2 sensor log (no images), or the repository-made stand-in."""
+    if SENSOR_LOG.is_dir():
+        return SENSOR_LOG
+    return write_av2_log(tmp_path_factory.mktemp('av2_source'))
+
+
+def make_sensor_log(root: Path, source: Path, seconds: float = 1.6) -> Path:
+    """``source``'s map, poses and calibration plus 20 Hz ring-camera JPEGs (tiny)."""
+    log = root / source.name
     for part in ('map', 'calibration'):
-        shutil.copytree(SENSOR_LOG / part, log / part)
-    shutil.copy(SENSOR_LOG / 'city_SE3_egovehicle.feather', log)
+        shutil.copytree(source / part, log / part)
+    shutil.copy(source / 'city_SE3_egovehicle.feather', log)
     t0 = load_av2_poses(log / 'city_SE3_egovehicle.feather')[0].stamp_ns + 1_000_000_000
     rng = np.random.default_rng(0)
     for c, cam in enumerate(AV2_RING_CAMERAS):
@@ -51,15 +70,14 @@ def make_sensor_log(root: Path, seconds: float = 1.6) -> Path:
 
 
 @pytest.fixture(scope='module')
-def converted(tmp_path_factory):
+def converted(tmp_path_factory, source_log):
     root = tmp_path_factory.mktemp('av2')
-    log = make_sensor_log(root)
+    log = make_sensor_log(root, source_log)
     code, out, err = _run([str(log), '--out', str(root / 'bags'), '--quiet'])
     assert code == 0, err
     return log, root / 'bags' / log.name, out
 
 
-@needs_av2
 def test_layout_stamps_bytes_and_poses(converted):
     log, bag, out = converted
     assert ' 0 skipped,' in out
@@ -84,7 +102,6 @@ def test_layout_stamps_bytes_and_poses(converted):
     assert images == 4 * 7
 
 
-@needs_av2
 def test_tf_static_composes_to_calibration_and_ground_truth_round_trips(converted):
     log, bag, _ = converted
     rig = read_rig(bag)
@@ -105,9 +122,8 @@ def test_tf_static_composes_to_calibration_and_ground_truth_round_trips(converte
             np.testing.assert_allclose(a.points_m, b.points_m, atol=1e-6)
 
 
-@needs_av2
-def test_all_images_missing_and_corrupt(tmp_path):
-    log = make_sensor_log(tmp_path, seconds=1.1)
+def test_all_images_missing_and_corrupt(tmp_path, source_log):
+    log = make_sensor_log(tmp_path, source_log, seconds=1.1)
     code, _, _ = _run([str(log), '--out', str(tmp_path / 'all'), '--all-images', '--quiet'])
     assert code == 0
     topics = bag_topics(tmp_path / 'all' / log.name)
@@ -128,13 +144,12 @@ def test_all_images_missing_and_corrupt(tmp_path):
     assert code == 1 and 'ring_side_left' in err
 
 
-@needs_av2
-def test_bad_inputs(tmp_path):
+def test_bad_inputs(tmp_path, source_log):
     code, _, err = _run([str(tmp_path / 'nope'), '--out', str(tmp_path / 'o')])
     assert code == 1 and 'not found' in err
-    code, _, err = _run([str(SENSOR_LOG), '--out', str(tmp_path / 'o')])
+    code, _, err = _run([str(source_log), '--out', str(tmp_path / 'o')])
     assert code == 1 and 'sensors/cameras' in err and '--render' in err
-    log = make_sensor_log(tmp_path, seconds=0.2)
+    log = make_sensor_log(tmp_path, source_log, seconds=0.2)
     shutil.rmtree(log / 'calibration')
     code, _, err = _run([str(log), '--out', str(tmp_path / 'o')])
     assert code == 1 and 'has no calibration' in err
@@ -194,15 +209,23 @@ def test_committed_av2_sample_bag_has_the_documented_layout():
         388, 512)
 
 
-@needs_av2
-def test_av2_render_mode_is_deterministic(tmp_path):
-    args = [str(SENSOR_LOG), '--render', '--scale', '0.05', '--max-samples', '2', '--quiet',
+def test_av2_render_mode_is_deterministic(tmp_path, source_log):
+    """Two runs write the same messages (topic, type, log time, CDR bytes) and metadata.
+
+    Message for message, not the .mcap bytes: BagWriter puts a chunk on disk when a write
+    comes ``flush_period_s`` of wall-clock time after the last flush, so the chunk layout
+    depends on the machine's speed. The committed sample bags' byte-for-byte checks are the
+    slow regeneration tests.
+    """
+    args = [str(source_log), '--render', '--scale', '0.05', '--max-samples', '2', '--quiet',
             '--bag-name', 'bag']
     assert _run([*args, '--out', str(tmp_path / 'a')])[0] == 0
     assert _run([*args, '--out', str(tmp_path / 'b')])[0] == 0
-    for name in ('metadata.yaml', 'bag.mcap'):
-        assert (tmp_path / 'a' / 'bag' / name).read_bytes() == (
-            tmp_path / 'b' / 'bag' / name).read_bytes()
+    a, b = (list(iter_serialized(tmp_path / run / 'bag')) for run in 'ab')
+    assert sum(topic.endswith('/compressed') for topic, *_ in a) == 2 * 7  # 2 samples
+    assert a == b
+    assert (tmp_path / 'a' / 'bag' / 'metadata.yaml').read_text().replace('/a/', '/b/') == (
+        tmp_path / 'b' / 'bag' / 'metadata.yaml').read_text().replace('/a/', '/b/')
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from insmapper_ros.data.ground_truth import (
     permutation_targets,
     planar_base_from_map,
 )
-from insmapper_ros.data.lane_graph import merge_touching, split_lane_graph
+from insmapper_ros.data.lane_graph import split_lane_graph, touching_chains
 from insmapper_ros.errors import DataError
 from insmapper_ros.geometry import make_transform, quaternion_to_rotation
 from insmapper_ros.map_element import Category, MapElement
@@ -272,13 +272,18 @@ def test_permutation_targets_clamp_to_the_range():
     assert unclamped[valid][..., 0].max() == pytest.approx(30.2)
 
 
-def test_touching_polylines_merge_through_degree_two_points_only():
+def test_touching_polylines_chain_through_degree_two_points_only():
     a = np.array([[0.0, 0.0], [10.0, 0.0]])
     b = np.array([[20.0, 0.0], [10.0, 0.0]])  # reversed, touches a at (10, 0)
     c = np.array([[20.0, 0.0], [30.0, 0.0]])
-    (line,) = merge_touching([a, b, c])
-    np.testing.assert_allclose(sorted(line[:, 0]), [0, 10, 20, 30])
+    (chain,) = touching_chains([a, b, c])
+    assert sorted(e for e, _ in chain) == [0, 1, 2]
+    # Walking the chain with the reversal flags gives one continuous line.
+    lines = [a, b, c]
+    walked = [lines[e][::-1] if rev else lines[e] for e, rev in chain]
+    for first, second in zip(walked, walked[1:], strict=False):
+        np.testing.assert_allclose(first[-1], second[0])
     spur = np.array([[10.0, 0.0], [10.0, 5.0]])  # a third line at (10, 0) splits there
-    assert len(merge_touching([a, b, c, spur])) == 3
+    assert len(touching_chains([a, b, c, spur])) == 3
     apart = np.array([[30.5, 0.0], [40.0, 0.0]])  # 0.5 m gap: not touching
-    assert len(merge_touching([a, b, c, apart])) == 2
+    assert len(touching_chains([a, b, c, apart])) == 2

@@ -13,7 +13,6 @@ from insmapper_ros.data.nuscenes_source import (
     load_nuscenes_map,
     open_nuscenes,
     scene_location,
-    scene_rig,
 )
 from insmapper_ros.errors import DataError
 from insmapper_ros.rig import NUSCENES_CAMERAS
@@ -40,8 +39,6 @@ def test_samples_carry_images_stamps_and_poses(root):
         for im in sample.images:
             assert im.path.is_file() and im.is_key_frame
             assert not np.allclose(im.map_from_base, sample.map_from_base)  # own, later pose
-    rig = scene_rig(nusc, scene)
-    assert rig.camera_names == NUSCENES_CAMERAS
 
 
 def test_sweeps_are_all_camera_images_in_time_order(root):
