@@ -12,10 +12,11 @@ never drops a set and evaluation is deterministic. Before the first message it p
 ``--record OUT`` writes the node's outputs to a new MCAP bag (:mod:`.record`), atomically: a
 replay that fails leaves no recording under ``OUT``.
 
-Failing fast instead of waiting (issue 14 item 5): in lockstep the replay first waits at most
-``--discovery-timeout-s`` (20 s) for the node's ``~/map_elements`` publisher and fails naming
-the node when none appears; a camera topic the node subscribes to but the bag lacks is named
-before the first message; while it waits for an output it checks every
+Failing fast instead of waiting (issue 14 item 5; the checks live in :mod:`.replay_peer`): in
+lockstep the replay first waits at most ``--discovery-timeout-s`` (20 s) for the node's
+``~/map_elements`` publisher and fails naming the node when none appears; a camera topic the
+node subscribes to but the bag lacks is named before the first message (a paced replay warns);
+while it waits for an output it checks every
 :data:`PEER_CHECK_PERIOD_S` that the node is still there (and, in ``insmapper demo``, that its
 process is alive), so a node that dies ends the replay at once with its reason. A message that
 does not deserialise (bad CDR) ends it with the topic and log time.
@@ -27,7 +28,6 @@ went away, or, in lockstep, an output never came.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import threading
 import time
@@ -45,16 +45,19 @@ from tqdm import tqdm
 from insmapper_ros import topics as names
 from insmapper_ros.bags import bag_topics, iter_serialized
 from insmapper_ros.errors import DataError, InsMapperError
-from insmapper_ros.node.errors import NodeUnavailableError
 from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
+from insmapper_ros.node.replay_peer import (
+    PEER_CHECK_PERIOD_S,
+    check_node_cameras,
+    peer_check,
+    wait_for_node,
+    warn_missing_cameras,
+)
 from insmapper_ros.online.sync import DEFAULT_SLOP_S, SyncConfig, Synchronizer
 from insmapper_ros.rig import default_camera_order
 from insmapper_ros.topics import image_cameras
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.types import rclpy_types, rosbags_types
-
-# How often a lockstep wait checks that the node is still there.
-PEER_CHECK_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -347,65 +350,6 @@ def run_replay(config: ReplayConfig, context=None, log: Callable[[str], None] = 
     return summary
 
 
-def _peer_check(player: Player, config: ReplayConfig,
-                node_gone: Callable[[], str | None] | None) -> Callable[[], None]:
-    """A callable raising :class:`NodeUnavailableError` once the node is gone."""
-    topic = f'/{config.node_name}/map_elements'
-
-    def check() -> None:
-        reason = node_gone() if node_gone is not None else None
-        if reason:
-            raise NodeUnavailableError(reason)
-        if player.count_publishers(topic) == 0:
-            raise NodeUnavailableError(f'{config.node_name} went away: nothing publishes '
-                                       f'{topic} any more')
-    return check
-
-
-def _wait_for_node(player: Player, config: ReplayConfig,
-                   node_gone: Callable[[], str | None] | None) -> None:
-    """Lockstep: wait for the node's output publisher, at most ``discovery_timeout_s``."""
-    topic = f'/{config.node_name}/map_elements'
-    deadline = time.monotonic() + config.discovery_timeout_s
-    while player.count_publishers(topic) == 0:
-        reason = node_gone() if node_gone is not None else None
-        if reason:
-            raise NodeUnavailableError(reason)
-        if time.monotonic() > deadline:
-            domain = os.environ.get('ROS_DOMAIN_ID', '0')
-            raise NodeUnavailableError(
-                f'no node publishes {topic} after {config.discovery_timeout_s:g} s: start '
-                f'{config.node_name} (ROS_DOMAIN_ID {domain}) before a lockstep replay')
-        time.sleep(0.05)
-
-
-def _check_node_cameras(player: Player, config: ReplayConfig, check_peer: Callable[[], None],
-                        log: Callable[[str], None]) -> None:
-    """Lockstep: name the image topics the node subscribes to that the bag lacks.
-
-    Raises:
-        DataError: naming those topics and their cameras.
-        NodeUnavailableError: from ``check_peer``.
-    """
-    deadline = time.monotonic() + config.discovery_timeout_s
-    node_topics = player.node_image_topics()
-    while not node_topics and time.monotonic() < deadline:
-        check_peer()
-        time.sleep(0.05)
-        node_topics = player.node_image_topics()
-    if not node_topics:
-        log(f'warning: {config.node_name} subscribes to no camera image topic after '
-            f'{config.discovery_timeout_s:g} s')
-    missing = [t for t in node_topics if t not in player.topics]
-    if missing:
-        cameras = sorted(image_cameras(missing).values())
-        have = sorted(image_cameras(list(player.topics)).values())
-        raise DataError(f'bag {str(config.bag)!r} has no {", ".join(missing)}: '
-                        f'{config.node_name} waits for camera(s) {cameras}, the bag has '
-                        f'{have}')
-    player.wait_discovery(node_topics, config.discovery_timeout_s, check_peer)
-
-
 def _set_stamp_ns(config: ReplayConfig, topic: str, msgtype: str, log_time: int, raw: bytes,
                   typestore) -> int:
     """The header stamp of an image message, or :class:`DataError` for bad CDR."""
@@ -427,15 +371,17 @@ def _run(player: Player, config: ReplayConfig, summary: ReplaySummary,
                         f'{sorted(present)}); lockstep needs {list(cameras)}')
     sync = Synchronizer(SyncConfig(tuple(cameras), config.slop_s)) if cameras else None
     typestore = rosbags_types().typestore
-    check_peer = _peer_check(player, config, node_gone)
+    check_peer = peer_check(player, config, node_gone)
     if config.lockstep:
-        _wait_for_node(player, config, node_gone)
-        _check_node_cameras(player, config, check_peer, log)
+        wait_for_node(player, config, node_gone)
+        check_node_cameras(player, config, check_peer, log)
         _prime(player, log)
     else:
         missing = player.wait_discovery(list(cams_by_topic), config.discovery_timeout_s)
         if missing:
             log(f'warning: no subscriber on {missing} after {config.discovery_timeout_s} s')
+        if len(missing) < len(cams_by_topic):
+            warn_missing_cameras(player, config, log)
     total = sum(info.count for info in player.topics.values())
     bar = tqdm(total=total, unit='msg', disable=not config.progress, file=sys.stderr)
     start_wall, first_log = time.monotonic(), None

@@ -116,12 +116,17 @@ def test_lockstep_names_the_camera_the_node_waits_for_and_the_bag_lacks(tmp_path
     try:
         result = _insmapper(['replay', str(bag), '--lockstep', '--rate', '0', '--no-progress',
                              '--discovery-timeout-s', '120', '--timeout-s', '600'], ros_env)
+        paced = _insmapper(['replay', str(bag), '--rate', '0', '--no-progress',
+                            '--discovery-timeout-s', '2'], ros_env)
     finally:
         node.send_signal(signal.SIGINT)
         node_log, _ = node.communicate(timeout=60)
     line = _one_error_line(result, 'insmapper replay:')
     assert f'/cameras/{CAMS[1]}/image_rect/compressed' in line and f"['{CAMS[1]}']" in line, \
         line + node_log[-2000:]
+    assert paced.returncode == 0, paced.stdout + paced.stderr  # paced: a warning, not an error
+    warnings = [w for w in paced.stdout.splitlines() if w.startswith('warning:')]
+    assert any(f"['{CAMS[1]}']" in w and 'no output' in w for w in warnings), paced.stdout
 
 
 def test_demo_with_a_bad_checkpoint_relays_the_node_reason_and_keeps_out(tmp_path, ros_env):
