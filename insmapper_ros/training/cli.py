@@ -51,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--init', type=Path, default=None, metavar='CHECKPOINT',
                    help='start from the weights of this model checkpoint (*.safetensors) '
                         'with a fresh optimizer and schedule (fine-tuning; the config may '
-                        'differ in aux only); ignored with --resume')
+                        'differ in queries, decoder, classes and aux, e.g. InsMapper from an '
+                        'imported MapTR checkpoint: tensors that fit are taken, the rest start '
+                        'fresh and are named); ignored with --resume')
     p.add_argument('--allow-config-change', action='store_true',
                    help='resume a state written under another model config whose tensors '
                         'keep their shapes (e.g. a new input size); not an exact resume')
