@@ -19,6 +19,11 @@
       device: auto                         # auto | cpu | cuda
       precision: fp32                      # fp32 | fp16 | bf16
       threads: 0                           # CPU threads; 0 = torch default (1 is best on a small shared CPU)
+      bev_frame: ''                        # MapTR models: '' = nuScenes lidar pose | TF frame | 'x y z yaw_deg [pitch roll]'
+    can_bus:                               # MapTR models only (docs/node.md, MapTR models)
+      odometry_topic: ''                   # nav_msgs/Odometry; '' = not subscribed
+      imu_topic: ''                        # sensor_msgs/Imu; '' = not subscribed
+      max_age_s: 0.5                       # older (by stamp) than this from the set: zeros
     sync:
       slop_s: 0.06
       max_lead_s: 2.0                      # drop images stamped this far ahead of the others

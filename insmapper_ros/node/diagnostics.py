@@ -10,7 +10,9 @@ Statuses (names prefixed with the node name):
   ``fault/<kind>/<camera>``; a camera with no image for ``silent_after_s`` is named silent;
 - ``inference``: output rate, latency (last image receipt -> publish) p50 / p95 / max, model
   time, dropped (latest-wins) and skipped (bad input) sets, model device and weights, and how
-  many nodes share this node's name (WARN when more than one).
+  many nodes share this node's name (WARN when more than one); for MapTR's models also
+  ``bev_frame`` (where the BEV frame comes from) and ``can_bus`` (``zeros``, ``odometry``,
+  ``imu`` or ``odometry+imu``: the source of the last set's can_bus vector).
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ class HealthSnapshot:
         model_description: checkpoint path or fresh-weights note.
         recent_faults: fault counters since the last report (non-zero ones only).
         same_name_nodes: nodes in the graph with this node's name, itself included.
+        can_bus: source of the last can_bus vector (:data:`insmapper_ros.online.can_bus.
+            SOURCES`); '' for a model without the can_bus input.
+        bev_frame: where the model's BEV frame comes from, e.g. ``default (nuscenes_lidar)``.
     """
 
     cameras: tuple[str, ...]
@@ -72,6 +77,8 @@ class HealthSnapshot:
     model_description: str
     recent_faults: dict[str, int] = field(default_factory=dict)
     same_name_nodes: int = 1
+    can_bus: str = ''
+    bev_frame: str = ''
 
 
 @dataclass(frozen=True)
@@ -134,6 +141,10 @@ def build_entries(snapshot: HealthSnapshot, node_name: str) -> list[DiagnosticEn
                   ('model_device', snapshot.model_device),
                   ('model', snapshot.model_description),
                   ('same_name_nodes', str(snapshot.same_name_nodes)))
+    if snapshot.bev_frame:
+        inf_values += (('bev_frame', snapshot.bev_frame),)
+    if snapshot.can_bus:
+        inf_values += (('can_bus', snapshot.can_bus),)
     inf_msg = (f'{snapshot.output_rate_hz:.1f} Hz, latency p50 {_ms(lat.p50_ms)} ms'
                if snapshot.outputs else 'no output yet')
     inf_level = OK if snapshot.outputs else WARN

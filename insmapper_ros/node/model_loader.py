@@ -21,7 +21,13 @@ _LOG = logging.getLogger(__name__)
 
 
 class MapperLike(Protocol):
-    """What the node calls: one synchronised frame in, map elements in ``base_link`` out."""
+    """What the node calls: one synchronised frame in, map elements in ``base_link`` out.
+
+    A :class:`~insmapper_ros.model.mapper.Mapper` also has ``config`` (its ``bev_frame`` and
+    ``num_classes``), a settable ``base_from_bev`` and ``uses_can_bus``; the node uses them when
+    present (then ``predict`` also takes ``can_bus=``) and treats a mapper without them as one
+    that predicts the four classes in base_link with no can_bus input.
+    """
 
     def predict(self, images: list[np.ndarray], intrinsics: list[np.ndarray],
                 base_from_optical: list[np.ndarray], score_threshold: float,

@@ -10,6 +10,12 @@ so bad input skips a set and never stops the node.
 Outputs carry ``header.stamp`` = the set stamp (the reference camera's stamp) and ``frame_id``
 = the ``frame_id`` parameter; ``processing_time_ms`` = receipt of the set's last image ->
 publish, on the monotonic wall clock (never sim time).
+
+MapTR's models (docs/node.md, "MapTR models"): ``model.bev_frame`` places their BEV frame
+(default, TF frame or numbers) and sets the mapper's ``base_from_bev``; models with the can_bus
+MLP get the vector of :func:`~insmapper_ros.online.can_bus.build_can_bus` from the newest
+``can_bus.odometry_topic`` / ``can_bus.imu_topic`` messages (zeros without them), and
+/diagnostics names the source. A model without the centerline class says so once at start.
 """
 
 from __future__ import annotations
@@ -36,11 +42,13 @@ from rclpy.qos import (
 )
 
 from insmapper_ros.errors import CalibrationError, ConfigError
+from insmapper_ros.map_element import CLASS_NAMES
 from insmapper_ros.node.calibration import load_extrinsics_file
 from insmapper_ros.node.diagnostics import HealthSnapshot, build_entries, entries_to_msg
 from insmapper_ros.node.errors import NodeStartError
 from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
-from insmapper_ros.node.params import PARAMETERS, NodeParams, validate
+from insmapper_ros.node.params import PARAMETERS, NodeParams, bev_frame_pose, validate
+from insmapper_ros.online.can_bus import ImuReading, OdometryReading, build_can_bus
 from insmapper_ros.online.frame import FrameAssembler, FrameFaults, FrameInputs
 from insmapper_ros.online.stats import Counters, LatencyStats, RateMeter
 from insmapper_ros.online.sync import SyncConfig, SyncedSet, Synchronizer
@@ -48,6 +56,7 @@ from insmapper_ros.online.worker import LatestWinsWorker
 from insmapper_ros.topics import TF_STATIC_TOPIC, optical_frame
 from msg_conversions.errors import ConversionError
 from msg_conversions.map_elements import elements_to_markers, elements_to_msg
+from msg_conversions.motion import imu_to_reading, odometry_to_reading
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.transform import StaticTransformStore, transform_to_matrix
 from msg_conversions.types import rclpy_types
@@ -117,6 +126,7 @@ class InsMapperNode(Node):
                  f'({self._loaded.load_s:.1f} s to load)')
         if self._loaded.fresh:
             log.warning(f'running {self._loaded.description}')
+        self._setup_maptr(p)
 
         self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s,
                                              max_lead_s=p.sync_max_lead_s))
@@ -168,9 +178,68 @@ class InsMapperNode(Node):
                                      self._camera_info_cb(cam), qos,
                                      event_callbacks=self._qos_events(
                                          cam, p.camera_info_topic(cam)))
-        if p.calibration_source == 'tf':
+        if p.calibration_source == 'tf' or self._bev_tf_frame:
             self.create_subscription(self._types.msg('tf2_msgs/msg/TFMessage'), TF_STATIC_TOPIC,
                                      self._tf_static_cb, TF_STATIC_QOS)
+        self._create_can_bus_topics(p)
+
+    def _setup_maptr(self, p: NodeParams) -> None:
+        """The BEV frame, can_bus inputs and class note of the model (module docstring).
+
+        Raises:
+            NodeStartError: for a ``model.bev_frame`` the model cannot take.
+        """
+        mapper, log = self._loaded.mapper, self.get_logger()
+        config = getattr(mapper, 'config', None)
+        model_frame = getattr(config, 'bev_frame', 'base_link')
+        self._bev_tf_frame = ''
+        self._bev_description = f'default ({model_frame})'
+        if p.model_bev_frame and p.model_bev_frame != p.frame_id:
+            if model_frame == 'base_link' or not hasattr(mapper, 'base_from_bev'):
+                raise NodeStartError(f'model.bev_frame {p.model_bev_frame!r}: this model '
+                                     f'predicts in base_link; leave model.bev_frame empty')
+            try:
+                pose = bev_frame_pose(p.model_bev_frame)
+                if pose is None:
+                    self._bev_tf_frame = p.model_bev_frame
+                    self._bev_description = f'tf {p.frame_id} <- {p.model_bev_frame}'
+                else:
+                    mapper.base_from_bev = pose
+                    self._bev_description = f'pose {p.model_bev_frame}'
+            except ConfigError as err:
+                raise NodeStartError(f'model.bev_frame: {err}') from err
+        elif p.model_bev_frame and model_frame != 'base_link':
+            mapper.base_from_bev = np.eye(4)
+            self._bev_description = p.frame_id
+        if model_frame != 'base_link':
+            log.info(f'model BEV frame ({model_frame}): {self._bev_description}')
+        self._uses_can_bus = bool(getattr(mapper, 'uses_can_bus', False))
+        self._odometry: OdometryReading | None = None
+        self._imu: ImuReading | None = None
+        self._can_bus_source = 'zeros' if self._uses_can_bus else ''
+        topics = [t for t in (p.can_bus_odometry_topic, p.can_bus_imu_topic) if t]
+        if topics and not self._uses_can_bus:
+            log.info(f'can_bus topics {topics} not subscribed: this model has no can_bus input')
+        elif self._uses_can_bus:
+            log.info('can_bus from ' + (' and '.join(topics) if topics else
+                                        'nothing (zeros): set can_bus.odometry_topic / '
+                                        'can_bus.imu_topic to feed it'))
+        num_classes = getattr(config, 'num_classes', len(CLASS_NAMES))
+        if num_classes < len(CLASS_NAMES):
+            log.info(f'model has {num_classes} classes ({", ".join(CLASS_NAMES[:num_classes])}): '
+                     f'no {", ".join(CLASS_NAMES[num_classes:])} elements are published')
+
+    def _create_can_bus_topics(self, p: NodeParams) -> None:
+        """Odometry and IMU subscriptions for the can_bus (best effort: any publisher connects)."""
+        if not self._uses_can_bus:
+            return
+        if p.can_bus_odometry_topic:
+            self.create_subscription(self._types.msg('nav_msgs/msg/Odometry'),
+                                     p.can_bus_odometry_topic, self._odometry_cb,
+                                     qos_profile_sensor_data)
+        if p.can_bus_imu_topic:
+            self.create_subscription(self._types.msg('sensor_msgs/msg/Imu'), p.can_bus_imu_topic,
+                                     self._imu_cb, qos_profile_sensor_data)
 
     # -- parameters ---------------------------------------------------------------------------
 
@@ -246,6 +315,22 @@ class InsMapperNode(Node):
                 self.get_logger().warning(f'/tf_static: {err}',
                                           throttle_duration_sec=LOG_THROTTLE_S)
 
+    def _odometry_cb(self, msg: Any) -> None:
+        try:
+            self._odometry = odometry_to_reading(msg)
+        except ConversionError as err:
+            self._counters.inc('fault/can_bus/odometry')
+            self.get_logger().warning(f'{self._params.can_bus_odometry_topic}: {err}',
+                                      throttle_duration_sec=LOG_THROTTLE_S)
+
+    def _imu_cb(self, msg: Any) -> None:
+        try:
+            self._imu = imu_to_reading(msg)
+        except ConversionError as err:
+            self._counters.inc('fault/can_bus/imu')
+            self.get_logger().warning(f'{self._params.can_bus_imu_topic}: {err}',
+                                      throttle_duration_sec=LOG_THROTTLE_S)
+
     def _extrinsics(self, camera: str) -> np.ndarray:
         if self._params.calibration_source == 'file':
             if camera not in self._file_extrinsics:
@@ -272,14 +357,37 @@ class InsMapperNode(Node):
             for fault in faults.faults:
                 self._fault(fault.camera, fault.kind, fault.message)
             return
+        if self._bev_tf_frame and not self._update_bev_frame():
+            self._skipped += 1
+            return
         self._publish(synced, frame)
+
+    def _update_bev_frame(self) -> bool:
+        """Look ``model.bev_frame`` up in /tf_static and set the mapper's ``base_from_bev``.
+
+        Returns:
+            False (fault counted as ``fault/bev_frame/<frame>``) when there is no transform yet.
+        """
+        try:
+            pose = self._tf.lookup(self._params.frame_id, self._bev_tf_frame)
+        except ConversionError as err:
+            self._fault(self._bev_tf_frame, 'bev_frame', f'model.bev_frame: {err}')
+            return False
+        mapper = self._loaded.mapper
+        if not np.array_equal(pose, mapper.base_from_bev):  # type: ignore[attr-defined]
+            mapper.base_from_bev = pose  # type: ignore[attr-defined]
+        return True
 
     def _publish(self, synced: SyncedSet, frame: FrameInputs) -> None:
         p = self._params
         start_ns = time.monotonic_ns()
+        extra: dict[str, Any] = {}
+        if self._uses_can_bus:
+            extra['can_bus'], self._can_bus_source = build_can_bus(
+                synced.stamp_ns, self._odometry, self._imu, p.can_bus_max_age_s)
         elements = self._loaded.mapper.predict(frame.images, frame.intrinsics,
                                                frame.base_from_optical, p.output_score_threshold,
-                                               p.output_max_elements)
+                                               p.output_max_elements, **extra)
         model_ms = (time.monotonic_ns() - start_ns) / 1e6
         elements = [e if e.frame_id == p.frame_id else dataclasses.replace(e, frame_id=p.frame_id)
                     for e in elements]
@@ -344,6 +452,7 @@ class InsMapperNode(Node):
             model_device=self._loaded.device, model_description=self._loaded.description,
             recent_faults={k: v for k, v in recent.items() if v > 0},
             same_name_nodes=self._same_name_nodes,
+            can_bus=self._can_bus_source, bev_frame=self._bev_description,
         )
 
     def _check_same_name(self) -> None:

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from insmapper_ros import topics as names
 from insmapper_ros.devices import DEVICES, PRECISIONS
 from insmapper_ros.errors import ConfigError
@@ -75,6 +77,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'Model preset name, or a model config YAML path, for fresh weights.'),
     ParamSpec('model.device', 'auto', "'auto', 'cpu' or 'cuda'."),
     ParamSpec('model.precision', 'fp32', "'fp32', 'fp16' or 'bf16'."),
+    ParamSpec('model.bev_frame', '',
+              "Frame the model's BEV is centred in, for models that do not predict in "
+              "base_link (MapTR's): '' = the model's default (MapTR: the nuScenes lidar pose), a "
+              "TF frame (frame_id <- frame from /tf_static) or numbers 'x y z yaw_deg "
+              "[pitch_deg roll_deg]' of frame_id <- bev. Outputs are always in frame_id."),
     ParamSpec('model.threads', 0,
               'CPU threads for inference (torch.set_num_threads); 0 keeps torch\'s default. '
               'On a small shared CPU 1 is often fastest (docs/model.md).'),
@@ -83,6 +90,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('sync.max_lead_s', DEFAULT_MAX_LEAD_S,
               'An image stamped more than this many seconds ahead of the other cameras is '
               'dropped and counted (future stamp); > sync.slop_s.'),
+    ParamSpec('can_bus.odometry_topic', '',
+              "nav_msgs/Odometry for MapTR's can_bus (rotation, velocity, patch angle); '' = "
+              'not subscribed. Only models with the can_bus MLP use it (docs/node.md).'),
+    ParamSpec('can_bus.imu_topic', '',
+              "sensor_msgs/Imu for MapTR's can_bus (acceleration, rotation rate); '' = not "
+              'subscribed.'),
+    ParamSpec('can_bus.max_age_s', 0.5,
+              'An odometry or IMU message stamped further than this from the camera set (s) '
+              'is not used (its can_bus values stay zero); > 0.'),
     ParamSpec('output.score_threshold', 0.3,
               'Elements scoring below this are not published, in [0, 1].', live=True),
     ParamSpec('output.max_elements', 50, 'At most this many elements per output (>= 1).',
@@ -127,6 +143,12 @@ def _check_value(name: str, value: Any) -> str | None:
         return f'model.threads must be >= 0, got {value!r}'
     elif name == 'model.preset' and not value:
         return 'model.preset must not be empty'
+    elif name == 'model.bev_frame':
+        return _bev_frame_reason(value)
+    elif name in ('can_bus.odometry_topic', 'can_bus.imu_topic') and value.strip() != value:
+        return f'{name} must not have surrounding spaces, got {value!r}'
+    elif name == 'can_bus.max_age_s' and not (math.isfinite(value) and value > 0.0):
+        return f'can_bus.max_age_s must be finite and > 0, got {value!r}'
     elif name == 'sync.slop_s' and not (math.isfinite(value) and value >= 0.0):
         return f'sync.slop_s must be finite and >= 0, got {value!r}'
     elif name == 'sync.max_lead_s' and not (math.isfinite(value) and value > 0.0):
@@ -141,6 +163,39 @@ def _check_value(name: str, value: Any) -> str | None:
         return f'output.max_elements must be >= 1, got {value!r}'
     elif name == 'diagnostics.period_s' and not (math.isfinite(value) and value > 0.0):
         return f'diagnostics.period_s must be finite and > 0, got {value!r}'
+    return None
+
+
+def bev_frame_pose(value: str) -> np.ndarray | None:
+    """``model.bev_frame`` as numbers -> (4, 4) ``frame_id <- bev``; None for '' or a frame name.
+
+    A value whose first word is a number is a pose (:func:`~insmapper_ros.model.bev_frame.
+    parse_pose`); any other non-empty value names a TF frame.
+
+    Raises:
+        ConfigError: for numbers that are not 4 or 6 finite values.
+    """
+    words = value.replace(',', ' ').split()
+    if not words:
+        return None
+    try:
+        float(words[0])
+    except ValueError:
+        return None
+    from insmapper_ros.model.bev_frame import parse_pose  # lazily: the model package loads torch
+
+    return parse_pose(value)
+
+
+def _bev_frame_reason(value: str) -> str | None:
+    """Why ``value`` is not a valid ``model.bev_frame``, or None."""
+    try:
+        pose = bev_frame_pose(value)
+    except ConfigError as err:
+        return f'model.bev_frame: {err}'
+    if pose is None and value and (len(value.split()) != 1 or value != value.strip()):
+        return (f"model.bev_frame {value!r} is neither a TF frame name (one word) nor numbers "
+                "'x y z yaw_deg [pitch_deg roll_deg]'")
     return None
 
 
@@ -180,8 +235,12 @@ class NodeParams:
     model_device: str
     model_precision: str
     model_threads: int
+    model_bev_frame: str
     sync_slop_s: float
     sync_max_lead_s: float
+    can_bus_odometry_topic: str
+    can_bus_imu_topic: str
+    can_bus_max_age_s: float
     output_score_threshold: float
     output_max_elements: int
     output_markers: bool
@@ -211,6 +270,7 @@ class NodeParams:
         kwargs['sync_max_lead_s'] = float(kwargs['sync_max_lead_s'])
         kwargs['output_score_threshold'] = float(kwargs['output_score_threshold'])
         kwargs['diagnostics_period_s'] = float(kwargs['diagnostics_period_s'])
+        kwargs['can_bus_max_age_s'] = float(kwargs['can_bus_max_age_s'])
         return cls(**kwargs)
 
     def image_topic(self, camera: str) -> str:
