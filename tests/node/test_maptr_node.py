@@ -19,12 +19,16 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('nav_msgs.msg', reason='nav_msgs not built: run setup.sh')
 
+import rclpy  # noqa: E402
 from node_harness import CAMS, T0, FakeMapper, Harness  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 
 from insmapper_ros.errors import ConfigError  # noqa: E402
 from insmapper_ros.model.bev_frame import default_base_from_bev, pose_transform  # noqa: E402
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from insmapper_ros.node.errors import NodeStartError  # noqa: E402
+from insmapper_ros.node.model_loader import LoadedMapper  # noqa: E402
+from insmapper_ros.node.node import InsMapperNode  # noqa: E402
 from insmapper_ros.node.params import NodeParams, bev_frame_pose  # noqa: E402
 from msg_conversions.time import make_header  # noqa: E402
 from msg_conversions.transform import (  # noqa: E402
@@ -152,8 +156,17 @@ def test_bev_frame_numbers_set_the_pose_and_models_without_can_bus_get_none():
 
 
 def test_a_base_link_model_refuses_another_bev_frame():
-    with pytest.raises(NodeStartError, match='predicts in base_link'):
-        Harness(MaptrLikeMapper(bev_frame='base_link'), {'model.bev_frame': 'lidar_top'})
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=random.randint(1, 99))
+    mapper = MaptrLikeMapper(bev_frame='base_link')
+    try:
+        for value in ('lidar_top', '0 0 0 0'):
+            with pytest.raises(NodeStartError, match='predicts in base_link'):
+                InsMapperNode(mapper_factory=lambda p: LoadedMapper(mapper, 'fake', 'cpu', 0.0),
+                              context=context,
+                              parameter_overrides=[Parameter('model.bev_frame', value=value)])
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 # -- end to end: an imported MapTR-nano checkpoint over the sample bag -------------------------
