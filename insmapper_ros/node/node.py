@@ -193,7 +193,8 @@ class InsMapperNode(Node):
         config = getattr(mapper, 'config', None)
         model_frame = getattr(config, 'bev_frame', 'base_link')
         self._bev_tf_frame = ''
-        self._bev_description = f'default ({model_frame})'
+        # '' for a base_link model: /diagnostics reports bev_frame only for the others
+        self._bev_description = '' if model_frame == 'base_link' else f'default ({model_frame})'
         if p.model_bev_frame and p.model_bev_frame != p.frame_id:
             if model_frame == 'base_link' or not hasattr(mapper, 'base_from_bev'):
                 raise NodeStartError(f'model.bev_frame {p.model_bev_frame!r}: this model '
@@ -211,7 +212,7 @@ class InsMapperNode(Node):
         elif p.model_bev_frame and model_frame != 'base_link':
             mapper.base_from_bev = np.eye(4)
             self._bev_description = p.frame_id
-        if model_frame != 'base_link':
+        if self._bev_description:
             log.info(f'model BEV frame ({model_frame}): {self._bev_description}')
         self._uses_can_bus = bool(getattr(mapper, 'uses_can_bus', False))
         self._odometry: OdometryReading | None = None
