@@ -11,7 +11,9 @@ Two ways to fail safely:
 - ``atomic=True`` (the default, for tools that produce a finished bag): the bag is written under
   a hidden temporary name next to ``path`` and renamed into place by :meth:`BagWriter.close`; an
   existing bag at ``path`` is replaced only then, and an exception inside the ``with`` block
-  discards the partial bag, so nothing half-written ever sits under the final name;
+  discards the partial bag, so nothing half-written ever sits under the final name. Chunks
+  end only when they fill (no wall-clock flush), so the same messages give the same bytes
+  (``make-sample --check``);
 - ``atomic=False`` (the recorder): the bag is written in place and flushed every
   ``flush_period_s``; a killed process leaves a bag ``insmapper bag-recover`` repairs.
 """
@@ -70,7 +72,8 @@ class BagWriter:
             complete; in place: at once).
         atomic: write under a temporary name and rename on close (see the module docstring).
         flush_period_s: put the chunk in progress on disk when a write comes this long after
-            the last flush (0: only when a chunk fills); :meth:`flush` does it on demand.
+            the last flush (0: only when a chunk fills); None: 1 s in place, 0 when atomic
+            (deterministic bytes); :meth:`flush` does it on demand.
 
     Raises:
         DataError: when ``path`` exists and ``overwrite`` is False, is a file, or its folder
@@ -79,7 +82,7 @@ class BagWriter:
 
     def __init__(self, path: str | Path, types: Any | None = None,
                  overwrite: bool = False, atomic: bool = True,
-                 flush_period_s: float = 1.0) -> None:
+                 flush_period_s: float | None = None) -> None:
         self.path = Path(path)
         self.types = default_types(types)
         self._overwrite = overwrite
@@ -108,6 +111,8 @@ class BagWriter:
             self._writer.open()
         except (OSError, WriterError) as err:
             raise DataError(f'cannot create bag {str(self.path)!r}: {err}') from err
+        if flush_period_s is None:
+            flush_period_s = 0.0 if atomic else 1.0
         self._flush_period_ns = round(flush_period_s * 1e9)
         self._last_flush_ns = time.monotonic_ns()
         self._connections: dict[str, Any] = {}

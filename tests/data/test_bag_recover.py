@@ -176,3 +176,22 @@ def test_atomic_writer_never_leaves_a_partial_bag_under_its_name(tmp_path):
 def test_recover_refuses_what_is_not_a_bag(tmp_path, capsys):
     assert recover_main([str(tmp_path)]) == 1
     assert 'one .mcap' in capsys.readouterr().err
+
+
+def test_finished_bags_do_not_depend_on_the_wall_clock(tmp_path, monkeypatch):
+    import insmapper_ros.bags.writer as writer_module
+
+    clock = iter(range(0, 10**15, 10**10))  # each reading 10 s after the last
+    monkeypatch.setattr(writer_module.time, 'monotonic_ns', lambda: next(clock))
+    slow = _four_chunk_bag(tmp_path / 'slow' / 'bag')
+    monkeypatch.undo()
+    fast = _four_chunk_bag(tmp_path / 'fast' / 'bag')
+    # An atomic bag ends a chunk only when it fills or on flush(): the same bytes however slow
+    # the writer was (make-sample --check compares bytes).
+    assert _chunk_count(slow) == 4
+    assert (slow / 'bag.mcap').read_bytes() == (fast / 'bag.mcap').read_bytes()
+
+
+def _chunk_count(bag: Path) -> int:
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        return len(make_reader(f).get_summary().chunk_indexes)
