@@ -30,9 +30,18 @@ cross-attention), and the 15 taps are ordered x-major (k = 3 (dx + 2) + (dy + 1)
 ``grid_offsets``, so that released weights load unchanged. ``can_bus`` and ``level_embed`` add
 MapTR's can_bus MLP and level embedding; ``self_attention = 'temporal'`` uses MapTR's
 TemporalSelfAttention (:mod:`insmapper_ros.model.maptr_encoder`).
+
+Rig cache (inference): everything the cross-attention derives from the projections alone (the
+projected pillar cells, their validity, and per camera the BEV cells it sees, the flat kernel
+tap indices and the head mask: :class:`GatherPlan`) is the same for every frame while the
+calibration is unchanged. With :attr:`GKTViewTransformer.rig_cache` on (the inference
+:class:`~insmapper_ros.model.mapper.Mapper` turns it on; training never does) the last rig's
+values are kept, keyed on the projection tensor's values, image size and feature-map size.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -91,6 +100,35 @@ def project_points(points: torch.Tensor, projections: torch.Tensor,
     return uv_norm, valid
 
 
+@dataclass(frozen=True)
+class CameraTaps:
+    """The kernel taps of one camera of one sample (see :class:`GatherPlan`).
+
+    Attributes:
+        rows: (L',) long indices of the BEV cells the camera sees.
+        index: (L', M, T) long flat feature-map indices (row * w + col) of every tap.
+        head_mask: (L', M, 1) float32 1 for heads whose point is valid (ours), None for MapTR's
+            sampling (every head of a seen cell counts).
+    """
+
+    rows: torch.Tensor
+    index: torch.Tensor
+    head_mask: torch.Tensor | None
+
+
+@dataclass(frozen=True)
+class GatherPlan:
+    """What the GKT cross-attention derives from the rig alone, for one batch.
+
+    Attributes:
+        taps: ``taps[b][n]``, the :class:`CameraTaps` of sample b, camera n (None: sees nothing).
+        hits: (B, L) float32 number of cameras that see each BEV cell.
+    """
+
+    taps: tuple[tuple[CameraTaps | None, ...], ...]
+    hits: torch.Tensor
+
+
 class GeometryKernelAttention(nn.Module):
     """GKT cross-attention from BEV queries to multi-camera features.
 
@@ -126,8 +164,46 @@ class GeometryKernelAttention(nn.Module):
         nn.init.xavier_uniform_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
 
+    def gather_plan(self, uv_cells: torch.Tensor, valid: torch.Tensor,
+                    feature_size: tuple[int, int]) -> GatherPlan:
+        """The taps of every camera, from the projected pillar points alone (no features).
+
+        Args:
+            uv_cells: (B, N, L, M, 2) projected pillar points in feature-map cells.
+            valid: (B, N, L, M) bool.
+            feature_size: (h, w) of the feature map.
+
+        Returns:
+            the :class:`GatherPlan` :meth:`forward` uses.
+        """
+        h, w = feature_size
+        batch, cams, queries = valid.shape[:3]
+        cell = uv_cells if self.maptr else torch.floor(uv_cells).long()  # (col, row)
+        hits = torch.zeros(batch, queries, dtype=torch.float32, device=valid.device)
+        taps = []
+        for b in range(batch):
+            per_camera: list[CameraTaps | None] = []
+            for n in range(cams):
+                seen = valid[b, n].any(-1)  # (L,)
+                rows = seen.nonzero(as_tuple=True)[0]
+                if rows.numel() == 0:
+                    per_camera.append(None)
+                    continue
+                # (L', M, 1, 2) + (T, 2) -> (L', M, T, 2)
+                pos = cell[b, n, rows][:, :, None, :] + self.kernel_offsets
+                if self.maptr:  # MapTR rounds after adding the offset, in float32
+                    pos = pos.round().long()
+                col = pos[..., 0].clamp(0, w - 1)
+                row = pos[..., 1].clamp(0, h - 1)
+                head_mask = None if self.maptr else valid[b, n, rows].float()[:, :, None]
+                per_camera.append(CameraTaps(rows, row * w + col, head_mask))
+                hits[b, rows] += 1.0
+            taps.append(tuple(per_camera))
+        return GatherPlan(tuple(taps), hits)
+
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, features: torch.Tensor,
-                uv_cells: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+                uv_cells: torch.Tensor, valid: torch.Tensor,
+                plan: GatherPlan | None = None) -> torch.Tensor:
         """Gather image features for every BEV query.
 
         Args:
@@ -137,6 +213,8 @@ class GeometryKernelAttention(nn.Module):
             uv_cells: (B, N, L, M, 2) projected pillar points in feature-map cells
                 (u / stride, v / stride).
             valid: (B, N, L, M) bool.
+            plan: :meth:`gather_plan` of ``uv_cells`` and ``valid`` when already computed
+                (the rig cache); None computes it.
 
         Returns:
             (B, L, d).
@@ -144,31 +222,24 @@ class GeometryKernelAttention(nn.Module):
         batch, cams, dims, h, w = features.shape
         queries = query.shape[1]
         heads = self.num_heads
+        if plan is None:
+            plan = self.gather_plan(uv_cells, valid, (h, w))
         weights = self.attention_weights(query if self.maptr else query + query_pos)
         weights = weights.view(batch, queries, heads, -1).softmax(-1)  # (B, L, M, T)
         # (B, N, d, h, w) -> (B, N, h*w, M, D)
         value = self.value_proj(features.flatten(3).transpose(2, 3))
         value = value.view(batch, cams, h * w, heads, dims // heads)
-        cell = uv_cells if self.maptr else torch.floor(uv_cells).long()  # (col, row)
         out = query.new_zeros(batch, queries, heads, dims // heads)
-        hits = query.new_zeros(batch, queries)
         for b in range(batch):
             for n in range(cams):
-                seen = valid[b, n].any(-1)  # (L,)
-                rows = seen.nonzero(as_tuple=True)[0]
-                if rows.numel() == 0:
+                taps = plan.taps[b][n]
+                if taps is None:
                     continue
-                # (L', M, 1, 2) + (T, 2) -> (L', M, T, 2)
-                pos = cell[b, n, rows][:, :, None, :] + self.kernel_offsets
-                if self.maptr:  # MapTR rounds after adding the offset, in float32
-                    pos = pos.round().long()
-                col = pos[..., 0].clamp(0, w - 1)
-                row = pos[..., 1].clamp(0, h - 1)
-                tap_weights = weights[b, rows]
-                if not self.maptr:  # ours: invalid heads contribute zero
-                    tap_weights = tap_weights * valid[b, n, rows].to(weights.dtype)[:, :, None]
-                out[b, rows] += gkt_gather(value[b, n], row * w + col, tap_weights)
-                hits[b, rows] += 1.0
+                tap_weights = weights[b, taps.rows]
+                if taps.head_mask is not None:  # ours: invalid heads contribute zero
+                    tap_weights = tap_weights * taps.head_mask.to(weights.dtype)
+                out[b, taps.rows] += gkt_gather(value[b, n], taps.index, tap_weights)
+        hits = plan.hits.to(out.dtype)
         out = out.flatten(2) / hits.clamp(min=1.0)[..., None]
         return query + self.dropout(self.output_proj(out))
 
@@ -202,10 +273,10 @@ class GKTEncoderLayer(nn.Module):
 
     def forward(self, bev: torch.Tensor, bev_pos: torch.Tensor, bev_shape: tuple[int, int],
                 bev_ref: torch.Tensor, features: torch.Tensor, uv_cells: torch.Tensor,
-                valid: torch.Tensor) -> torch.Tensor:
+                valid: torch.Tensor, plan: GatherPlan | None = None) -> torch.Tensor:
         """(B, Y*X, d) BEV queries -> (B, Y*X, d); see :class:`GeometryKernelAttention`."""
         bev = self.norm1(self.self_attn(bev, bev_pos, bev, bev_shape, bev_ref))
-        bev = self.norm2(self.cross_attn(bev, bev_pos, features, uv_cells, valid))
+        bev = self.norm2(self.cross_attn(bev, bev_pos, features, uv_cells, valid, plan))
         return self.norm3(bev + self.ffn(bev))
 
 
@@ -230,6 +301,11 @@ class GKTViewTransformer(nn.Module):
         sampling: ``insmapper`` or ``maptr`` GKT sampling (module docstring).
         can_bus: add MapTR's can_bus MLP output to every BEV query.
         level_embed: add MapTR's (single) feature-level embedding to the camera features.
+
+    Attributes:
+        rig_cache: reuse the last rig's projected cells and :class:`GatherPlan` while the
+            projections, image size and feature-map size are unchanged (eval mode only; off by
+            default, the inference mapper turns it on).
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,
@@ -242,6 +318,8 @@ class GKTViewTransformer(nn.Module):
         super().__init__()
         self.bev_shape = (bev_y, bev_x)
         self.feature_stride = feature_stride
+        self.rig_cache = False
+        self._cached_rig: tuple[tuple, tuple[torch.Tensor, torch.Tensor, GatherPlan]] | None = None
         self.min_depth = MAPTR_MIN_DEPTH if sampling == 'maptr' else _MIN_DEPTH_M
         self.can_bus_mlp = CanBusMLP(embed_dims) if can_bus else None
         self.level_embeds = (nn.Parameter(torch.empty(1, embed_dims).normal_())
@@ -275,6 +353,47 @@ class GKTViewTransformer(nn.Module):
                          self.pos_y.weight[:, None, :].expand(-1, bev_x, -1)], -1)
         return pos.flatten(0, 1)
 
+    def rig_geometry(self, projections: torch.Tensor, image_size: tuple[int, int],
+                     feature_size: tuple[int, int]
+                     ) -> tuple[torch.Tensor, torch.Tensor, GatherPlan]:
+        """What depends on the rig alone: projected pillar cells, validity and gather plan.
+
+        Served from the rig cache when :attr:`rig_cache` is on, the module is in eval mode and
+        the projection values, image size and feature-map size equal the last call's.
+
+        Args:
+            projections: (B, N, 4, 4) BEV frame -> input pixels.
+            image_size: (H, W) of the padded network input.
+            feature_size: (h, w) of the camera feature map.
+
+        Returns:
+            uv_cells (B, N, L, M, 2) float32 in feature-map cells, valid (B, N, L, M) bool and
+            the :class:`GatherPlan` of the cross-attention.
+        """
+        key = None
+        if self.rig_cache and not self.training:
+            key = (projections.detach().float().cpu().numpy().tobytes(),
+                   tuple(projections.shape), str(projections.device), tuple(image_size),
+                   tuple(feature_size))
+            if self._cached_rig is not None and self._cached_rig[0] == key:
+                return self._cached_rig[1]
+        # float32 even under autocast: in bf16 the pillar points land a median 0.6 px off and
+        # 2.5 % of them in another feature cell
+        with full_precision(projections):
+            uv_norm, valid = project_points(self.pillar_points_m.float(), projections.float(),
+                                            image_size, self.min_depth)
+        height, width = image_size
+        cells_per_norm = torch.tensor([width / self.feature_stride, height / self.feature_stride],
+                                      dtype=uv_norm.dtype, device=uv_norm.device)
+        if self.min_depth == MAPTR_MIN_DEPTH:  # MapTR multiplies by the feature map's (w, h)
+            cells_per_norm = torch.tensor([feature_size[1], feature_size[0]],
+                                          dtype=uv_norm.dtype, device=uv_norm.device)
+        uv_cells = uv_norm * cells_per_norm  # (B, N, L, M, 2) in feature-map cells
+        plan = self.layers[0].cross_attn.gather_plan(uv_cells, valid, feature_size)
+        if key is not None:
+            self._cached_rig = (key, (uv_cells, valid, plan))
+        return uv_cells, valid, plan
+
     def forward(self, features: torch.Tensor, projections: torch.Tensor,
                 image_size: tuple[int, int],
                 can_bus: torch.Tensor | None = None) -> torch.Tensor:
@@ -298,18 +417,8 @@ class GKTViewTransformer(nn.Module):
         if self.level_embeds is not None:
             features = features + self.level_embeds[0].to(features.dtype)[None, None, :, None,
                                                                           None]
-        # float32 even under autocast: in bf16 the pillar points land a median 0.6 px off and
-        # 2.5 % of them in another feature cell
-        with full_precision(features):
-            uv_norm, valid = project_points(self.pillar_points_m.float(), projections.float(),
-                                            image_size, self.min_depth)
-        height, width = image_size
-        cells_per_norm = torch.tensor([width / self.feature_stride, height / self.feature_stride],
-                                      dtype=uv_norm.dtype, device=uv_norm.device)
-        if self.min_depth == MAPTR_MIN_DEPTH:  # MapTR multiplies by the feature map's (w, h)
-            cells_per_norm = torch.tensor([features.shape[-1], features.shape[-2]],
-                                          dtype=uv_norm.dtype, device=uv_norm.device)
-        uv_cells = uv_norm * cells_per_norm  # (B, N, L, M, 2) in feature-map cells
+        uv_cells, valid, plan = self.rig_geometry(projections, image_size,
+                                                  tuple(features.shape[-2:]))
         bev = self.bev_queries.weight.to(features.dtype)[None].expand(batch, -1, -1)
         if self.can_bus_mlp is not None:
             if can_bus is None:
@@ -318,6 +427,6 @@ class GKTViewTransformer(nn.Module):
         pos = self.positional_encoding().to(features.dtype)[None].expand(batch, -1, -1)
         ref = self.bev_ref.to(features.dtype)[None].expand(batch, -1, -1)
         for layer in self.layers:
-            bev = layer(bev, pos, self.bev_shape, ref, features, uv_cells, valid)
+            bev = layer(bev, pos, self.bev_shape, ref, features, uv_cells, valid, plan)
         # (B, Y*X, d) -> (B, d, Y, X)
         return bev.transpose(1, 2).reshape(batch, -1, *self.bev_shape)

@@ -15,11 +15,22 @@ the projection and predictions are converted back, so :meth:`Mapper.predict` alw
 
 Precision: ``fp32`` everywhere; ``bf16`` runs the model under ``torch.autocast`` (CPU or CUDA);
 ``fp16`` needs CUDA and is refused on CPU with a :class:`ConfigError` (CPU half-precision kernels
-are slow or missing).
+are slow or missing). ``auto`` (:func:`resolve_precision`) picks ``bf16`` where the hardware has
+fast bf16 (a CPU with AVX512-BF16 or AMX, a CUDA device with bf16 support) and ``fp32``
+elsewhere; :attr:`Mapper.precision` is the one chosen, and it is logged.
+
+Fast path (``fast=True``, the default; docs/model.md "Fast path"): the mapper runs an inference
+copy of the network (:func:`inference_model`) with every BatchNorm folded into the convolution
+before it and the GKT rig cache on (the projection-derived gather plan is reused while the
+calibration is unchanged), feeds it channels-last images and runs it under
+``torch.inference_mode``. :attr:`Mapper.model` stays the unmodified network (checkpoints are
+saved from it). ``fast=False`` is the plain path the fast one is tested against.
 """
 
 from __future__ import annotations
 
+import copy
+import logging
 import time
 from collections.abc import Sequence
 from contextlib import AbstractContextManager, nullcontext
@@ -28,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from insmapper_ros.devices import DEVICES
 from insmapper_ros.errors import ConfigError
@@ -43,6 +56,12 @@ from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
 PRECISIONS = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
+# The precision names Mapper accepts: a dtype of PRECISIONS, or 'auto' (resolve_precision).
+PRECISION_CHOICES = ('auto', *PRECISIONS)
+# /proc/cpuinfo flags of CPUs whose bf16 matrix kernels beat fp32 (oneDNN uses them).
+_BF16_CPU_FLAGS = ('avx512_bf16', 'amx_bf16')
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -75,24 +94,122 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU has bf16 dot-product instructions (AVX512-BF16 or AMX).
+
+    Asks torch (``torch.cpu._is_avx512_bf16_supported`` / ``_is_amx_tile_supported``) where it
+    can, else reads the flags in ``/proc/cpuinfo``; False when neither answers.
+    """
+    probes = [getattr(torch.cpu, name, None)
+              for name in ('_is_avx512_bf16_supported', '_is_amx_tile_supported')]
+    if all(callable(probe) for probe in probes):
+        return any(probe() for probe in probes)
+    try:
+        flags = Path('/proc/cpuinfo').read_text().split()
+    except OSError:
+        return False
+    return any(flag in flags for flag in _BF16_CPU_FLAGS)
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto`` -> ``bf16`` where bf16 is fast on ``device``, else ``fp32``; others unchanged.
+
+    Raises:
+        ConfigError: for a name not in :data:`PRECISION_CHOICES`.
+    """
+    if precision not in PRECISION_CHOICES:
+        raise ConfigError(f'precision = {precision!r} is not one of {list(PRECISION_CHOICES)}')
+    if precision != 'auto':
+        return precision
+    if device.type == 'cuda':
+        return 'bf16' if torch.cuda.is_bf16_supported() else 'fp32'
+    return 'bf16' if device.type == 'cpu' and cpu_has_fast_bf16() else 'fp32'
+
+
+# Module class name -> (convolution, BatchNorm) attribute pairs whose forward is bn(conv(x)).
+_CONV_BN_PAIRS: dict[str, tuple[tuple[str, str], ...]] = {
+    'ResNet': (('conv1', 'bn1'),),
+    'BasicBlock': (('conv1', 'bn1'), ('conv2', 'bn2')),
+    'Bottleneck': (('conv1', 'bn1'), ('conv2', 'bn2'), ('conv3', 'bn3')),
+    'EfficientNetLite0': (('_conv_stem', '_bn0'),),
+    'MBConvBlock': (('_expand_conv', '_bn0'), ('_depthwise_conv', '_bn1'),
+                    ('_project_conv', '_bn2')),
+}
+
+
+def fold_batch_norms(module: nn.Module) -> int:
+    """Fold every eval-mode BatchNorm that directly follows a convolution into it, in place.
+
+    Handles the ResNet and EfficientNet-Lite0 backbones (:data:`_CONV_BN_PAIRS`, and the
+    ``Sequential(conv, bn)`` downsample branches); a folded BatchNorm becomes ``nn.Identity``.
+    Any other BatchNorm is left as it is (still correct, just not folded).
+
+    Returns:
+        the number of BatchNorm layers folded.
+    """
+    folded = 0
+    for parent in list(module.modules()):
+        pairs = _CONV_BN_PAIRS.get(type(parent).__name__, ())
+        if isinstance(parent, nn.Sequential):  # e.g. a ResNet downsample: conv, bn
+            pairs = tuple((str(i), str(i + 1)) for i in range(len(parent) - 1))
+        for conv_name, bn_name in pairs:
+            conv, bn = getattr(parent, conv_name, None), getattr(parent, bn_name, None)
+            if (not isinstance(conv, nn.Conv2d) or not isinstance(bn, nn.BatchNorm2d)
+                    or bn.training or not bn.track_running_stats):
+                continue
+            setattr(parent, conv_name, fuse_conv_bn_eval(conv, bn))
+            setattr(parent, bn_name, nn.Identity())
+            folded += 1
+    return folded
+
+
+def inference_model(model: InsMapper) -> InsMapper:
+    """An eval-mode copy of ``model`` for the fast path: BatchNorm folded, GKT rig cache on.
+
+    ``model`` itself is not changed. The copy computes the same function up to float rounding
+    (tests/model/test_fast_path.py states the tolerance).
+    """
+    fast = copy.deepcopy(model).eval()
+    for param in fast.parameters():
+        param.requires_grad_(False)
+    with torch.no_grad():
+        folded = fold_batch_norms(fast)
+    left = sum(isinstance(m, nn.BatchNorm2d) for m in fast.modules())
+    _LOG.debug('fast path: %d BatchNorm layers folded, %d left', folded, left)
+    fast.view_transform.rig_cache = True
+    return fast
+
+
 class Mapper:
     """A ready-to-run model on a device at a precision; build with a ``from_*`` constructor.
 
     Args:
         model: the network (moved to ``device`` and put in eval mode).
         device: ``auto``, ``cpu`` or ``cuda``.
-        precision: ``fp32``, ``fp16`` (CUDA only) or ``bf16``.
+        precision: ``auto`` (:func:`resolve_precision`), ``fp32``, ``fp16`` (CUDA only) or
+            ``bf16``.
+        fast: run the fast-path copy of the network (module docstring); False runs ``model``
+            itself, the plain path.
+
+    Raises:
+        ConfigError: for an unknown device or precision, or fp16 without CUDA.
     """
 
-    def __init__(self, model: InsMapper, device: str = 'auto', precision: str = 'fp32') -> None:
-        if precision not in PRECISIONS:
-            raise ConfigError(f'precision = {precision!r} is not one of {list(PRECISIONS)}')
+    def __init__(self, model: InsMapper, device: str = 'auto', precision: str = 'fp32',
+                 fast: bool = True) -> None:
+        if precision not in PRECISION_CHOICES:
+            raise ConfigError(f'precision = {precision!r} is not one of '
+                              f'{list(PRECISION_CHOICES)}')
         self._device = resolve_device(device)
         if precision == 'fp16' and self._device.type != 'cuda':
             raise ConfigError("precision = 'fp16' needs a CUDA device; on CPU use 'fp32' or "
                               "'bf16'")
-        self._precision = precision
+        self._precision = resolve_precision(precision, self._device)
+        if precision == 'auto':
+            _LOG.info('precision auto -> %s on %s', self._precision, self._device)
         self._model = model.to(self._device).eval()
+        self._fast = fast
+        self._runner = inference_model(self._model) if fast else self._model
         self.last_timing = Timing(0.0, 0.0, 0.0)
         self.base_from_bev = default_base_from_bev(model.config.bev_frame)
 
@@ -118,17 +235,17 @@ class Mapper:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = 'auto', precision: str = 'fp32',
-                        expected_preset: str | None = None) -> Mapper:
+                        expected_preset: str | None = None, fast: bool = True) -> Mapper:
         """Load a checkpoint (see :func:`insmapper_ros.model.checkpoint.load_model`)."""
-        return cls(load_model(path, expected_preset), device, precision)
+        return cls(load_model(path, expected_preset), device, precision, fast)
 
     @classmethod
     def from_config(cls, config: ModelConfig, device: str = 'auto', precision: str = 'fp32',
-                    seed: int | None = 0) -> Mapper:
+                    seed: int | None = 0, fast: bool = True) -> Mapper:
         """A model with fresh (random, seeded) weights, for tests, demos and benchmarks."""
         if seed is not None:
             torch.manual_seed(seed)
-        return cls(build_model(config), device, precision)
+        return cls(build_model(config), device, precision, fast)
 
     @property
     def config(self) -> ModelConfig:
@@ -142,8 +259,13 @@ class Mapper:
 
     @property
     def precision(self) -> str:
-        """``fp32``, ``fp16`` or ``bf16``."""
+        """``fp32``, ``fp16`` or ``bf16``: the one in use (``auto`` resolved)."""
         return self._precision
+
+    @property
+    def fast(self) -> bool:
+        """Whether the fast-path copy of the network runs (class docstring)."""
+        return self._fast
 
     @property
     def model(self) -> InsMapper:
@@ -186,7 +308,8 @@ class Mapper:
             base_from_optical = [self._bev_from_base @ np.asarray(t, dtype=np.float64)
                                  for t in base_from_optical]
         image_tensor, projections = preprocess_frame(images, intrinsics, base_from_optical,
-                                                     self.config.input)
+                                                     self.config.input,
+                                                     channels_last=self._fast)
         image_tensor = image_tensor[None].to(self._device, non_blocking=True)
         projections = projections[None].to(self._device, non_blocking=True)
         bus = None
@@ -196,7 +319,7 @@ class Mapper:
         self._sync()
         model_start = time.perf_counter()
         with torch.inference_mode(), self._autocast():
-            output = self._model(image_tensor, projections, bus)
+            output = self._runner(image_tensor, projections, bus)
         output = _to_float_cpu(output)
         model_end = time.perf_counter()
         self.last_timing = Timing((model_start - start) * 1e3, (model_end - model_start) * 1e3,

@@ -79,7 +79,8 @@ def projection_matrices(intrinsics: np.ndarray, base_from_optical: np.ndarray) -
 
 def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarray] | np.ndarray,
                      base_from_optical: Sequence[np.ndarray] | np.ndarray,
-                     input_config: InputConfig) -> tuple[torch.Tensor, torch.Tensor]:
+                     input_config: InputConfig,
+                     channels_last: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Turn one frame into model tensors (validated first, see :func:`validate_frame`).
 
     Args:
@@ -87,6 +88,8 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
         intrinsics: N (3, 3) pixel intrinsics of those images.
         base_from_optical: N (4, 4) transforms ``base_link <- optical``.
         input_config: the network input (size, camera count, normalisation).
+        channels_last: return the images channels-last in memory (same shape and values, the
+            layout the backbone converts to anyway: one copy less; the inference fast path).
 
     Returns:
         images (N, 3, H, W) float32 normalised and padded, and projections (N, 4, 4) float32
@@ -99,7 +102,7 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
     height, width = input_config.height, input_config.width
     mean = np.asarray(input_config.mean, dtype=np.float32)
     inv_std = 1.0 / np.asarray(input_config.std, dtype=np.float32)
-    out = np.zeros((len(images), 3, height, width), dtype=np.float32)
+    out = np.zeros((len(images), height, width, 3), dtype=np.float32)  # (N, H, W, 3)
     scaled_k = ks.copy()
     for i, image in enumerate(images):
         h, w = image.shape[:2]
@@ -108,12 +111,14 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
         new_h = min(height, max(1, round(h * scale)))
         resized = image if (new_w, new_h) == (w, h) else cv2.resize(
             image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
-        normalised = (resized.astype(np.float32) - mean) * inv_std  # (h', w', 3)
-        out[i, :, :new_h, :new_w] = normalised.transpose(2, 0, 1)
+        np.multiply(np.subtract(resized, mean, out=out[i, :new_h, :new_w]), inv_std,
+                    out=out[i, :new_h, :new_w])  # (h', w', 3)
         scaled_k[i, 0] *= new_w / w
         scaled_k[i, 1] *= new_h / h
     projections = projection_matrices(scaled_k, extrinsics).astype(np.float32)
-    return torch.from_numpy(out), torch.from_numpy(projections)
+    # (N, H, W, 3) -> (N, 3, H, W): a channels-last view, or a contiguous copy
+    tensor = torch.from_numpy(out).permute(0, 3, 1, 2)
+    return (tensor if channels_last else tensor.contiguous()), torch.from_numpy(projections)
 
 
 def fixed_scale_size(height: int, width: int, input_config: InputConfig) -> tuple[int, int, int,
