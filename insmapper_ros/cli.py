@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                     'repair a bag left by a killed writer (summary, metadata.yaml)'),
     'eval': ('insmapper_ros.evaluation.cli', 'Chamfer AP / mAP / TOPO of predictions vs GT'),
     'train': ('insmapper_ros.training.cli', 'train a model on bags'),
+    'export-onnx': ('insmapper_ros.model.onnx_export', 'export a checkpoint as ONNX'),
     'convert-nuscenes': ('insmapper_ros.convert.convert_nuscenes',
                          'nuScenes dataroot -> MCAP bag'),
     'convert-av2': ('insmapper_ros.convert.convert_av2', 'Argoverse 2 log -> MCAP bag'),

@@ -65,7 +65,7 @@ if ! "$VENV/bin/python" -c 'import torch' 2>/dev/null; then
 fi
 
 step 4/5 "the package (editable) and its dependencies: rclpy, rosbags, mcap, opencv, ..."
-pip_install -e ".[ros,interfaces,test,nuscenes,train]"
+pip_install -e ".[ros,interfaces,test,nuscenes,train,onnx]"
 pip_install --no-deps "$NUSCENES_DEVKIT"
 "$VENV/bin/python" -c 'import rclpy, torch, cv2, rosbags, mcap, shapely, nuscenes, insmapper_ros' \
   || die "dependencies did not install; rerun with --force, or read pip's output above"
