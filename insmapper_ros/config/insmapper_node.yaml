@@ -17,7 +17,7 @@
       checkpoint: ''                       # '' = bundled checkpoint, else fresh weights
       preset: small                        # preset name or model config YAML (fresh weights)
       device: auto                         # auto | cpu | cuda
-      precision: fp32                      # fp32 | fp16 | bf16
+      precision: auto                      # auto | fp32 | fp16 | bf16
       threads: 0                           # CPU threads; 0 = torch default (1 is best on a small shared CPU)
       bev_frame: ''                        # MapTR models: '' = nuScenes lidar pose | TF frame | 'x y z yaw_deg [pitch roll]'
     can_bus:                               # MapTR models only (docs/node.md, MapTR models)

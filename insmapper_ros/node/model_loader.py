@@ -135,5 +135,6 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
         raise
     except Exception as err:  # noqa: BLE001 - any load failure stops the node with one line
         raise NodeStartError(f'cannot load the model ({type(err).__name__}: {err})') from err
+    description += f' [precision {mapper.precision}]'  # the resolved one ('auto' -> bf16/fp32)
     return LoadedMapper(mapper, description, str(mapper.device), time.monotonic() - start,
                         fresh=path is None)

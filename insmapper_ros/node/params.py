@@ -76,7 +76,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('model.preset', 'small',
               'Model preset name, or a model config YAML path, for fresh weights.'),
     ParamSpec('model.device', 'auto', "'auto', 'cpu' or 'cuda'."),
-    ParamSpec('model.precision', 'fp32', "'fp32', 'fp16' or 'bf16'."),
+    ParamSpec('model.precision', 'auto',
+              "'auto' (bf16 where the CPU / GPU has fast bf16, else fp32; the choice is logged "
+              "and on /diagnostics), 'fp32', 'fp16' or 'bf16'."),
     ParamSpec('model.bev_frame', '',
               "Frame the model's BEV is centred in, for models that do not predict in "
               "base_link (MapTR's): '' = the model's default (MapTR: the nuScenes lidar pose), a "
@@ -137,8 +139,8 @@ def _check_value(name: str, value: Any) -> str | None:
         return 'frame_id must not be empty'
     elif name == 'model.device' and value not in DEVICES:
         return f'model.device must be one of {DEVICES}, got {value!r}'
-    elif name == 'model.precision' and value not in PRECISIONS:
-        return f'model.precision must be one of {PRECISIONS}, got {value!r}'
+    elif name == 'model.precision' and value not in ('auto', *PRECISIONS):
+        return f"model.precision must be one of {('auto', *PRECISIONS)}, got {value!r}"
     elif name == 'model.threads' and value < 0:
         return f'model.threads must be >= 0, got {value!r}'
     elif name == 'model.preset' and not value:
