@@ -23,6 +23,7 @@ import io
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -254,6 +255,9 @@ def run(args: argparse.Namespace, work: Path, out: Path) -> dict:
     ms = np.array(summary.processing_ms) if summary.processing_ms else np.array([np.nan])
     facts = {
         'bag': str(args.bag), 'model': loaded, 'fresh_weights': fresh,
+        # the node appends '[precision <p>]' (auto resolved); the backend is torch's fast path
+        'precision': (re.findall(r'\[precision (\w+)\]', loaded) or ['unknown'])[0],
+        'backend': 'torch',
         'sets_published': summary.sets, 'outputs_received': summary.outputs,
         'missing_outputs': summary.missing_outputs, 'skipped_by_node': summary.skipped_sets,
         'node_dropped_sets': summary.node_dropped,
