@@ -1,14 +1,21 @@
-"""Latency of ``Mapper.predict`` for one 6-camera 1600x900 frame, per preset and precision.
+"""Latency of ``Mapper.predict`` for one 6-camera 1600x900 frame, per preset, path and precision.
 
-Reports, per preset and precision: median and p90 milliseconds of preprocessing + model (the
-time ``Mapper.predict`` spends before decoding), the median of decoding alone (top-k and
-de-normalisation), the model-only median, and parameter counts. Weights are random (seeded):
-latency does not depend on their values. The 1-minute load average before and after each run is
-printed, because the machine may be shared.
+Reports, per preset, path and precision: median and p90 milliseconds of preprocessing + model
+(the time ``Mapper.predict`` spends before decoding), the median of decoding alone (top-k and
+de-normalisation), the model-only median, parameter counts, and the ratio of the median to the
+first variant of the preset. Paths: ``plain`` (``Mapper(fast=False)``, the network as trained),
+``fast`` (the default fast path: BatchNorm folded, GKT rig cache, channels-last input;
+docs/model.md "Fast path") and ``onnxruntime`` (the ``insmapper export-onnx`` file on
+onnxruntime's CPU provider, fp32 only; needs the ``onnx`` extra). The variants of a preset run
+interleaved, one frame each in turn, so that they share the machine's load. Weights are random
+(seeded) unless ``--checkpoint`` is given: latency does not depend on their values. The 1-minute
+load average before and after each preset is printed, because the machine may be shared.
 
 Examples:
-    python benchmarks/model_latency.py --presets small --repeats 20 --threads 2
+    python benchmarks/model_latency.py --presets small --paths plain fast --precisions fp32 auto \
+        --repeats 20 --threads 1
     python benchmarks/model_latency.py --presets small paper_r50 --precisions fp32 bf16
+    python benchmarks/model_latency.py --presets small --paths fast onnxruntime --precisions fp32
     python benchmarks/model_latency.py --presets small --input-size 160x288 --threads 1
 """
 
@@ -18,14 +25,19 @@ import argparse
 import dataclasses
 import os
 import platform
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import PRESETS, preset
+from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.mapper import Mapper
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
+from insmapper_ros.model.preprocess import preprocess_frame
 
 # nuScenes-like rig: yaw of each camera in base_link (degrees), model order
 _YAWS_DEG = (0.0, -55.0, 55.0, 180.0, 110.0, -110.0)
@@ -53,45 +65,95 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def measure(name: str, precision: str, device: str, repeats: int, warmup: int,
-            input_size: tuple[int, int] | None = None) -> dict:
-    """Time one preset at one precision; returns the numbers printed in the table."""
+class OnnxRunner:
+    """``Mapper.predict_raw``'s preprocessing + an exported file on onnxruntime (CPU, fp32)."""
+
+    def __init__(self, model: torch.nn.Module, threads: int, folder: Path) -> None:
+        from insmapper_ros.model.onnx_export import export_onnx, onnx_session
+
+        self.config = model.config
+        self.session = onnx_session(export_onnx(model, folder / 'model.onnx'), threads)
+
+    def run(self, frame: tuple) -> tuple[float, float]:
+        """(preprocess ms, model ms) of one frame."""
+        start = time.perf_counter()
+        images, projections = preprocess_frame(*frame, self.config.input)
+        feeds = {'images': images[None].numpy(), 'projections': projections[None].numpy()}
+        model_start = time.perf_counter()
+        self.session.run(None, feeds)
+        end = time.perf_counter()
+        return (model_start - start) * 1e3, (end - model_start) * 1e3
+
+
+def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: int, warmup: int,
+            input_size: tuple[int, int] | None = None, checkpoint: str | None = None,
+            threads: int = 1) -> list[dict]:
+    """Time one preset's (path, precision) variants interleaved; one result dict per variant."""
     config = preset(name)
     if input_size is not None:
         config = config.replace(input=dataclasses.replace(config.input, height=input_size[0],
                                                           width=input_size[1]))
-    mapper = Mapper.from_config(config, device=device, precision=precision)
+    if checkpoint is not None:
+        model = load_model(checkpoint)
+    else:
+        torch.manual_seed(0)
+        model = build_model(config)
     frame = nuscenes_like_frame()
-    params = sum(p.numel() for p in mapper.model.parameters())
-    trainable = sum(p.numel() for p in mapper.model.parameters() if p.requires_grad)
+    params = sum(p.numel() for p in model.parameters())
+    trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    runners = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for path, precision in variants:
+            if path == 'onnxruntime':
+                runners[path, precision] = OnnxRunner(model, threads, Path(folder))
+            else:
+                runners[path, precision] = Mapper(model, device, precision, fast=path == 'fast')
+    bev_range = bev_range_of(config.bev_range_m)
+    times = {key: ([], [], []) for key in runners}  # predict, model, decode ms
     load_before = _load()
-    for _ in range(warmup):
-        mapper.predict(*frame)
-    predict_ms, model_ms, decode_ms = [], [], []
-    bev_range = bev_range_of(mapper.config.bev_range_m)
-    for _ in range(repeats):
-        output = mapper.predict_raw(*frame)
-        timing = mapper.last_timing
-        start = time.perf_counter()
-        postprocess(output, bev_range)
-        decode_ms.append((time.perf_counter() - start) * 1e3)
-        predict_ms.append(timing.preprocess_ms + timing.model_ms)
-        model_ms.append(timing.model_ms)
-    return {
-        'preset': name, 'precision': precision, 'device': str(mapper.device),
-        'median_ms': float(np.median(predict_ms)), 'p90_ms': float(np.percentile(predict_ms, 90)),
-        'model_median_ms': float(np.median(model_ms)),
-        'decode_median_ms': float(np.median(decode_ms)),
-        'params_m': params / 1e6, 'trainable_m': trainable / 1e6,
-        'load_before': load_before, 'load_after': _load(),
-    }
+    for i in range(warmup + repeats):
+        for key, runner in runners.items():
+            if isinstance(runner, OnnxRunner):
+                pre_ms, model_ms = runner.run(frame)
+                decode_ms = float('nan')
+            else:
+                output = runner.predict_raw(*frame)
+                pre_ms, model_ms = runner.last_timing.preprocess_ms, runner.last_timing.model_ms
+                start = time.perf_counter()
+                postprocess(output, bev_range)
+                decode_ms = (time.perf_counter() - start) * 1e3
+            if i >= warmup:
+                for store, value in zip(times[key], (pre_ms + model_ms, model_ms, decode_ms),
+                                        strict=True):
+                    store.append(value)
+    load_after = _load()
+    results = []
+    for (path, precision), runner in runners.items():
+        predict_ms, model_ms, decode_ms = times[path, precision]
+        results.append({
+            'preset': name, 'path': path, 'precision': precision,
+            'resolved': getattr(runner, 'precision', 'fp32'),
+            'device': str(getattr(runner, 'device', 'cpu')),
+            'median_ms': float(np.median(predict_ms)),
+            'p90_ms': float(np.percentile(predict_ms, 90)),
+            'model_median_ms': float(np.median(model_ms)),
+            'decode_median_ms': float(np.median(decode_ms)),
+            'params_m': params / 1e6, 'trainable_m': trainable / 1e6,
+            'load_before': load_before, 'load_after': load_after,
+        })
+    return results
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--presets', nargs='+', default=['small'], choices=sorted(PRESETS))
+    parser.add_argument('--paths', nargs='+', default=['fast'],
+                        choices=['plain', 'fast', 'onnxruntime'],
+                        help='inference paths (default: fast); onnxruntime runs fp32 only')
     parser.add_argument('--precisions', nargs='+', default=['fp32'],
-                        choices=['fp32', 'bf16', 'fp16'])
+                        choices=['auto', 'fp32', 'bf16', 'fp16'])
+    parser.add_argument('--checkpoint', default=None,
+                        help='weights to time (its preset must be the only --presets entry)')
     parser.add_argument('--device', default='cpu', help='auto, cpu or cuda (default cpu)')
     parser.add_argument('--repeats', type=int, default=20, help='timed frames (default 20)')
     parser.add_argument('--warmup', type=int, default=3, help='untimed frames first')
@@ -106,18 +168,30 @@ def main() -> None:
     print(f'# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, '
           f'torch {torch.__version__}, threads {torch.get_num_threads()}, '
           f'input 6 x 1600x900 RGB, repeats {args.repeats}, '
-          f'network input {args.input_size or "preset"}')
-    print('preset     precision device  predict_median_ms  predict_p90_ms  model_median_ms  '
-          'decode_median_ms  params_M  trainable_M  load_1min(before/after)')
+          f'network input {args.input_size or "preset"}, '
+          f'weights {args.checkpoint or "random"}')
+    print('preset     path         precision device  predict_median_ms  predict_p90_ms  '
+          'model_median_ms  decode_median_ms  ratio  params_M  trainable_M  '
+          'load_1min(before/after)')
     for name in args.presets:
-        for precision in args.precisions:
-            if precision == 'fp16' and args.device == 'cpu':
-                print(f'{name:10s} fp16      skipped: fp16 needs CUDA (Mapper refuses it on CPU)')
-                continue
-            r = measure(name, precision, args.device, args.repeats, args.warmup, input_size)
-            print(f'{r["preset"]:10s} {r["precision"]:9s} {r["device"]:7s} '
+        variants = []
+        for path in args.paths:
+            for precision in (['fp32'] if path == 'onnxruntime' else args.precisions):
+                if precision == 'fp16' and args.device == 'cpu':
+                    print(f'{name:10s} {path:12s} fp16      skipped: fp16 needs CUDA (Mapper '
+                          'refuses it on CPU)')
+                    continue
+                if (path, precision) not in variants:
+                    variants.append((path, precision))
+        results = measure(name, variants, args.device, args.repeats, args.warmup, input_size,
+                          args.checkpoint, torch.get_num_threads())
+        for r in results:
+            label = r['precision'] if r['precision'] == r['resolved'] else \
+                f'{r["precision"]}>{r["resolved"]}'
+            print(f'{r["preset"]:10s} {r["path"]:12s} {label:9s} {r["device"]:7s} '
                   f'{r["median_ms"]:17.1f}  {r["p90_ms"]:14.1f}  {r["model_median_ms"]:15.1f}  '
-                  f'{r["decode_median_ms"]:16.2f}  {r["params_m"]:8.2f}  {r["trainable_m"]:11.2f}'
+                  f'{r["decode_median_ms"]:16.2f}  {r["median_ms"] / results[0]["median_ms"]:5.2f}'
+                  f'  {r["params_m"]:8.2f}  {r["trainable_m"]:11.2f}'
                   f'  {r["load_before"]:.2f}/{r["load_after"]:.2f}', flush=True)
 
 
