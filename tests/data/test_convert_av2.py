@@ -210,12 +210,11 @@ def test_committed_av2_sample_bag_has_the_documented_layout():
 
 
 def test_av2_render_mode_is_deterministic(tmp_path, source_log):
-    """Two runs write the same messages (topic, type, log time, CDR bytes) and metadata.
+    """Two runs write the same messages (topic, type, log time, CDR bytes), bytes and metadata.
 
-    Message for message, not the .mcap bytes: BagWriter puts a chunk on disk when a write
-    comes ``flush_period_s`` of wall-clock time after the last flush, so the chunk layout
-    depends on the machine's speed. The committed sample bags' byte-for-byte checks are the
-    slow regeneration tests.
+    A finished (atomic) BagWriter cuts chunks only when they fill, never on a wall-clock timer,
+    so the same messages give the same bytes; the committed sample bags' byte-for-byte checks
+    are the slow regeneration tests.
     """
     args = [str(source_log), '--render', '--scale', '0.05', '--max-samples', '2', '--quiet',
             '--bag-name', 'bag']
@@ -224,6 +223,8 @@ def test_av2_render_mode_is_deterministic(tmp_path, source_log):
     a, b = (list(iter_serialized(tmp_path / run / 'bag')) for run in 'ab')
     assert sum(topic.endswith('/compressed') for topic, *_ in a) == 2 * 7  # 2 samples
     assert a == b
+    assert (tmp_path / 'a' / 'bag' / 'bag.mcap').read_bytes() == (
+        tmp_path / 'b' / 'bag' / 'bag.mcap').read_bytes()
     assert (tmp_path / 'a' / 'bag' / 'metadata.yaml').read_text().replace('/a/', '/b/') == (
         tmp_path / 'b' / 'bag' / 'metadata.yaml').read_text().replace('/a/', '/b/')
 
