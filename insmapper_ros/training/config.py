@@ -49,7 +49,8 @@ class TrainConfig:
         batch_size: samples per step and process.
         grad_clip: max L2 norm of all gradients (35); 0 disables clipping.
         seed: seeds weights, sample order, augmentation and target permutations.
-        precision: ``auto`` (bf16 autocast on CUDA when supported, else fp16; fp32 on CPU),
+        precision: ``auto`` (bf16 autocast on CUDA when supported, else fp16; on a CPU bf16
+            where it has AVX512-BF16 / AMX, else fp32),
             ``fp32``, ``bf16`` (CPU or CUDA) or ``fp16`` (CUDA only).
         photometric: photometric distortion of the training images (MapTR: on).
         grid_mask: GridMask (ratio 0.5, p 0.7, MapTR: on); off by default here: on our small

@@ -48,6 +48,7 @@ from insmapper_ros.model.checkpoint import code_revision, load_state, read_check
 from insmapper_ros.model.checkpoint import save_checkpoint as save_model
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import build_model
+from insmapper_ros.model.mapper import cpu_has_fast_bf16
 from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.training.augment import grid_mask
@@ -135,9 +136,9 @@ def _float_output(output: ModelOutput) -> ModelOutput:
 def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     """The autocast dtype of a training precision on a device (None: plain fp32).
 
-    ``auto`` is bf16 (or fp16 without bf16 support) on CUDA and fp32 on CPU, where bf16 steps
-    are faster only on some CPUs and cost accuracy (docs/training.md); ``bf16`` on a CPU is an
-    explicit choice.
+    ``auto`` is bf16 (or fp16 without bf16 support) on CUDA; on a CPU it is bf16 where the CPU
+    has bf16 instructions (AVX512-BF16 or AMX: ``small_lite`` steps 1.5x faster and the
+    eight-frame test as good, docs/training.md) and fp32 elsewhere.
 
     Raises:
         ConfigError: for ``fp16`` on a CPU (no fast CPU half-precision kernels).
@@ -147,6 +148,8 @@ def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     if device.type != 'cuda':
         if precision == 'fp16':
             raise ConfigError('train.precision = fp16 needs CUDA; use bf16 or fp32 on a CPU')
+        if precision == 'auto':
+            return torch.bfloat16 if cpu_has_fast_bf16() else None
         return torch.bfloat16 if precision == 'bf16' else None
     if precision == 'auto':
         return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16

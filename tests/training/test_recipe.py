@@ -34,9 +34,14 @@ def test_a_pretrained_backbone_starts_from_imagenet_and_trains(bag, tmp_path, on
     assert not torch.equal(stem, trainer.model.backbone._conv_stem.weight)  # trained end to end
 
 
-def test_precision_per_device():
+def test_precision_per_device(monkeypatch):
+    import insmapper_ros.training.trainer as trainer_module
+
     cpu, cuda = torch.device('cpu'), torch.device('cuda')
+    monkeypatch.setattr(trainer_module, 'cpu_has_fast_bf16', lambda: False)
     assert _autocast_dtype('auto', cpu) is None and _autocast_dtype('fp32', cpu) is None
+    monkeypatch.setattr(trainer_module, 'cpu_has_fast_bf16', lambda: True)
+    assert _autocast_dtype('auto', cpu) == torch.bfloat16 and _autocast_dtype('fp32', cpu) is None
     assert _autocast_dtype('bf16', cpu) == torch.bfloat16
     assert _autocast_dtype('fp32', cuda) is None
     with pytest.raises(ConfigError, match='fp16 needs CUDA'):
