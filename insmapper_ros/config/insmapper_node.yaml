@@ -15,7 +15,7 @@
       file: ''                             # rig calibration YAML for source: file
     model:
       checkpoint: ''                       # '' = bundled checkpoint, else fresh weights
-      preset: small                        # preset name or model config YAML (fresh weights)
+      preset: small_lite                   # preset name or model config YAML (fresh weights)
       device: auto                         # auto | cpu | cuda
       precision: auto                      # auto | fp32 | fp16 | bf16
       threads: 0                           # CPU threads; 0 = torch default (1 is best on a small shared CPU)

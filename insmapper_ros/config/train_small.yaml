@@ -1,4 +1,4 @@
-# Training of the shipped CPU model (insmapper_ros/checkpoints/insmapper_small.safetensors).
+# Training of the old CPU model (small: ResNet-18 from scratch; docs/training.md, phases 1-2).
 # insmapper train --config insmapper_ros/config/train_small.yaml \
 #     --train data/worlds/train --val data/worlds/val --out runs/small
 # MapTR-tiny's recipe scaled to a batch of 2 on a CPU (see docs/training.md): lr 6e-4 at

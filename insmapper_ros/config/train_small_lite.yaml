@@ -1,4 +1,5 @@
-# Training of the small_lite preset: small with an ImageNet-pretrained EfficientNet-Lite0 at
+# Training of the shipped CPU model (insmapper_ros/checkpoints/insmapper_small_lite.safetensors),
+# the small_lite preset: small with an ImageNet-pretrained EfficientNet-Lite0 at
 # stride 16, trained end to end (docs/training.md, "The recipe").
 # insmapper train --config insmapper_ros/config/train_small_lite.yaml \
 #     --train data/worlds2/train data/worlds2/train_av2 --val data/worlds2/val \

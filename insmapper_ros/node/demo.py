@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='bag to replay (default: %(default)s)')
     p.add_argument('--checkpoint', default='',
                    help="model checkpoint; '' = the bundled one (fresh weights if none)")
-    p.add_argument('--preset', default='small', help='preset for fresh weights (default: small)')
+    p.add_argument('--preset', default='small_lite',
+                   help='preset for fresh weights (default: small_lite)')
     p.add_argument('--device', default='auto', choices=DEVICES)
     p.add_argument('--threads', type=int, default=1,
                    help='CPU threads for the model (default 1: fastest on a small shared CPU)')

@@ -66,13 +66,14 @@ class LoadedMapper:
 def bundled_checkpoint(preset: str) -> Path | None:
     """The checkpoint shipped in ``insmapper_ros/checkpoints/`` for ``preset``, or None.
 
-    Only a file whose name contains the preset name counts (``insmapper_small.safetensors`` for
-    ``small``), so a config for another rig never picks up a checkpoint it cannot load; ties go
-    to the first in name order.
+    Only ``insmapper_<preset>.safetensors`` counts (``insmapper_small_lite.safetensors`` for
+    ``small_lite``, not for ``small``), so a config for another rig never picks up a checkpoint
+    it cannot load. A preset given as a YAML path matches by its file stem.
     """
     folder = Path(__file__).resolve().parents[1] / 'checkpoints'
     files = sorted(folder.glob('*.safetensors')) if folder.is_dir() else []
-    matching = [f for f in files if preset in f.name]
+    name = Path(preset).stem if preset.endswith(('.yaml', '.yml')) else preset
+    matching = [f for f in files if f.name == f'insmapper_{name}.safetensors']
     return (matching or [None])[0]
 
 

@@ -73,7 +73,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('model.checkpoint', '',
               "Checkpoint path; '' uses the bundled checkpoint, or fresh weights of "
               'model.preset when none is bundled.'),
-    ParamSpec('model.preset', 'small',
+    ParamSpec('model.preset', 'small_lite',
               'Model preset name, or a model config YAML path, for fresh weights.'),
     ParamSpec('model.device', 'auto', "'auto', 'cpu' or 'cuda'."),
     ParamSpec('model.precision', 'auto',

@@ -31,7 +31,7 @@ from insmapper_ros.model.mapper import (
 from insmapper_ros.model.preprocess import preprocess_frame
 
 ROOT = Path(__file__).resolve().parents[2]
-CHECKPOINT = ROOT / 'insmapper_ros' / 'checkpoints' / 'insmapper_small.safetensors'
+CHECKPOINT = ROOT / 'insmapper_ros' / 'checkpoints' / 'insmapper_small_lite.safetensors'
 SAMPLE_BAG = ROOT / 'bags' / 'sample_nuscenes'
 TOLERANCE = 1e-4
 

@@ -21,7 +21,7 @@ from insmapper_ros.model.outputs import ONE_TO_MANY_LOGITS, ONE_TO_MANY_POINTS
 from insmapper_ros.model.preprocess import preprocess_frame
 
 SHIPPED = (Path(__file__).resolve().parents[2] / 'insmapper_ros' / 'checkpoints'
-           / 'insmapper_small.safetensors')
+           / 'insmapper_small_lite.safetensors')
 
 
 def _with_groups(config, groups, weight=1.0):

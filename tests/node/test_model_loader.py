@@ -39,3 +39,13 @@ def test_truncated_checkpoint_is_refused(tmp_path):
     bad.write_bytes(b'\x00\x01 not a checkpoint')
     with pytest.raises(NodeStartError, match='cannot load the model'):
         load_mapper(str(bad), 'small', 'cpu', 'fp32')
+
+
+def test_the_bundled_checkpoint_belongs_to_its_preset_only():
+    from insmapper_ros.model.checkpoint import read_checkpoint
+    shipped = bundled_checkpoint('small_lite')
+    assert shipped is not None and shipped.name == 'insmapper_small_lite.safetensors'
+    assert read_checkpoint(shipped).config.preset == 'small_lite'
+    # 'small' is a substring of the file name, but that checkpoint cannot load into 'small'
+    assert bundled_checkpoint('small') is None
+    assert bundled_checkpoint('/some/where/small_lite.yaml') == shipped

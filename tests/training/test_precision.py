@@ -1,8 +1,9 @@
 """bf16 autocast training: the geometry stays float32, so bf16 and fp32 gradients agree.
 
-Without the float32 heads, refinement and GKT projection, the shipped checkpoint's gradient on two
-sample-bag frames was 148,133 in bf16 against 90.8 in fp32 (cosine -0.13): the refined points
-of a line coincided in bf16 and the direction loss of a zero-length segment exploded.
+Without the float32 heads, refinement and GKT projection, the then shipped ``small`` checkpoint's
+gradient on two sample-bag frames was 148,133 in bf16 against 90.8 in fp32 (cosine -0.13): the
+refined points of a line coincided in bf16 and the direction loss of a zero-length segment
+exploded. With them: ratio 1.00, cosine 0.94 (``small``), 0.97 (``small_lite``, shipped now).
 """
 
 from pathlib import Path
@@ -18,7 +19,7 @@ from insmapper_ros.training.losses import SetCriterion
 from insmapper_ros.training.trainer import _float_output
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / 'insmapper_ros' / 'checkpoints' / 'insmapper_small.safetensors'
+SHIPPED = ROOT / 'insmapper_ros' / 'checkpoints' / 'insmapper_small_lite.safetensors'
 SAMPLE_BAG = ROOT / 'bags' / 'sample_nuscenes'
 
 
@@ -41,7 +42,7 @@ def test_bf16_and_fp32_gradients_of_the_trained_model_agree(one_thread):
     criterion = SetCriterion(bev_range=bev_range_of(checkpoint.config.bev_range_m))
     fp32 = _gradient(model, criterion, images, projections, targets, None)
     bf16 = _gradient(model, criterion, images, projections, targets, torch.bfloat16)
-    # measured: norm ratio 1.004, cosine 0.94 (before the fix: ratio 1,600, cosine -0.13)
+    # measured: norm ratio 1.00, cosine 0.94-0.97 (before the fix: ratio 524-1,600, cosine -0.13)
     assert float(bf16.norm() / fp32.norm()) == pytest.approx(1.0, abs=0.25)
     assert float(torch.nn.functional.cosine_similarity(fp32, bf16, 0)) > 0.75
 
