@@ -6,10 +6,42 @@ Works on rclpy and rosbags messages alike (attribute access only); see
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
-from insmapper_ros.online.can_bus import ImuReading, OdometryReading
 from msg_conversions.time import stamp_to_ns
+
+
+@dataclass(frozen=True)
+class OdometryReading:
+    """The fields of one ``nav_msgs/Odometry`` the can_bus uses.
+
+    Attributes:
+        stamp_ns: header stamp.
+        position_m: (x, y, z) pose position in the odometry frame.
+        orientation_wxyz: unit quaternion (w, x, y, z) of the pose.
+        velocity_mps: (x, y, z) twist linear velocity in the child (base) frame.
+    """
+
+    stamp_ns: int
+    position_m: tuple[float, float, float]
+    orientation_wxyz: tuple[float, float, float, float]
+    velocity_mps: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ImuReading:
+    """The fields of one ``sensor_msgs/Imu`` the can_bus uses.
+
+    Attributes:
+        stamp_ns: header stamp.
+        acceleration_mps2: (x, y, z) linear acceleration (gravity included).
+        rotation_rate_radps: (x, y, z) angular velocity.
+    """
+
+    stamp_ns: int
+    acceleration_mps2: tuple[float, float, float]
+    rotation_rate_radps: tuple[float, float, float]
 
 
 def _xyz(vector: Any) -> tuple[float, float, float]:

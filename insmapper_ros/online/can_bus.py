@@ -24,44 +24,16 @@ included, like nuScenes' CAN ``pose.accel``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from msg_conversions.motion import ImuReading, OdometryReading
+
 CAN_BUS_SIZE = 18
 SOURCES = ('zeros', 'odometry', 'imu', 'odometry+imu')
-
-
-@dataclass(frozen=True)
-class OdometryReading:
-    """The fields of one ``nav_msgs/Odometry`` the can_bus uses.
-
-    Attributes:
-        stamp_ns: header stamp.
-        position_m: (x, y, z) pose position in the odometry frame.
-        orientation_wxyz: unit quaternion (w, x, y, z) of the pose.
-        velocity_mps: (x, y, z) twist linear velocity in the child (base) frame.
-    """
-
-    stamp_ns: int
-    position_m: tuple[float, float, float]
-    orientation_wxyz: tuple[float, float, float, float]
-    velocity_mps: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class ImuReading:
-    """The fields of one ``sensor_msgs/Imu`` the can_bus uses.
-
-    Attributes:
-        stamp_ns: header stamp.
-        acceleration_mps2: (x, y, z) linear acceleration (gravity included).
-        rotation_rate_radps: (x, y, z) angular velocity.
-    """
-
-    stamp_ns: int
-    acceleration_mps2: tuple[float, float, float]
-    rotation_rate_radps: tuple[float, float, float]
+# the readings (msg_conversions.motion) are re-exported here for the node
+__all__ = ['CAN_BUS_SIZE', 'SOURCES', 'ImuReading', 'OdometryReading', 'build_can_bus',
+           'patch_angle_deg']
 
 
 def patch_angle_deg(orientation_wxyz: tuple[float, float, float, float]) -> float:
