@@ -17,3 +17,15 @@ def test_ruff_is_clean():
     result = subprocess.run([sys.executable, '-m', 'ruff', 'check', '--no-cache', str(ROOT)],
                             capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0, result.stdout[-5000:]
+
+
+def test_no_two_test_modules_share_a_basename():
+    # the test folders are not packages: pytest imports test modules by basename, and a second
+    # module of the same name stops the whole run at collection
+    seen: dict[str, Path] = {}
+    clashes = []
+    for path in sorted((ROOT / 'tests').rglob('test_*.py')):
+        if path.name in seen:
+            clashes.append(f'{seen[path.name].relative_to(ROOT)} and {path.relative_to(ROOT)}')
+        seen.setdefault(path.name, path)
+    assert not clashes, clashes
