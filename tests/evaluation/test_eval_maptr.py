@@ -9,26 +9,18 @@ MapTR end-to-end test holds against MapTR's own outputs.
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
 
 from insmapper_ros.bags.frame_cache import FrameCache
 from insmapper_ros.evaluation.cli import main as eval_main
 from insmapper_ros.evaluation.predict import predict_dataset
-from insmapper_ros.model import build_model, preset
-from insmapper_ros.model.checkpoint import load_state, save_checkpoint
-from insmapper_ros.model.import_maptr import convert_state_dict
 from insmapper_ros.model.mapper import Mapper
-from tests.model.maptr_helpers import fixture_dir
+from tests.model.maptr_helpers import imported_maptr_nano
 
 
 @pytest.fixture(scope='module')
 def maptr(tmp_path_factory):
-    config = preset('maptr_nano')
-    tensors, _ = convert_state_dict(load_file(str(fixture_dir() / 'weights.safetensors')), config)
-    model = build_model(config)
-    load_state(model, tensors)
     root = tmp_path_factory.mktemp('maptr')
-    save_checkpoint(model.eval(), root / 'maptr_nano.safetensors')
+    model = imported_maptr_nano(root / 'maptr_nano.safetensors')
     # rendered at 320 x 180 so that MapTR-nano's 0.2 scale leaves 64 x 36 pixels
     from insmapper_ros.convert.make_worlds import main as make_worlds
     assert make_worlds(['--seeds', '5:6', '--poses', '1', '--out', str(root / 'w'),

@@ -96,3 +96,22 @@ def save_mmcv_checkpoint(state: dict[str, torch.Tensor], path: Path) -> Path:
     torch.save({'meta': meta, 'state_dict': state, 'optimizer': {'state': {}, 'param_groups': []}},
                path)
     return path
+
+
+def imported_maptr_nano(path: Path | None = None):
+    """The fixture's MapTR-nano weights imported into ``maptr_nano`` (eval mode), as
+    ``insmapper import-maptr`` does; written as our checkpoint to ``path`` when given."""
+    from safetensors.torch import load_file
+
+    from insmapper_ros.model import preset
+    from insmapper_ros.model.checkpoint import load_state, save_checkpoint
+    from insmapper_ros.model.import_maptr import convert_state_dict
+
+    config = preset('maptr_nano')
+    tensors, _ = convert_state_dict(load_file(str(fixture_dir() / 'weights.safetensors')), config)
+    model = build_model(config)
+    load_state(model, tensors)
+    model.eval()
+    if path is not None:
+        save_checkpoint(model, path)
+    return model

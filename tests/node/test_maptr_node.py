@@ -177,19 +177,10 @@ SETS = 4
 
 @pytest.fixture(scope='module')
 def maptr_checkpoint(tmp_path_factory):
-    from safetensors.torch import load_file
+    from tests.model.maptr_helpers import imported_maptr_nano
 
-    from insmapper_ros.model import build_model, preset
-    from insmapper_ros.model.checkpoint import load_state, save_checkpoint
-    from insmapper_ros.model.import_maptr import convert_state_dict
-    from tests.model.maptr_helpers import fixture_dir
-
-    config = preset('maptr_nano')
-    tensors, _ = convert_state_dict(load_file(str(fixture_dir() / 'weights.safetensors')), config)
-    model = build_model(config)
-    load_state(model, tensors)
     path = tmp_path_factory.mktemp('maptr') / 'maptr_nano.safetensors'
-    save_checkpoint(model.eval(), path)
+    imported_maptr_nano(path)
     return path
 
 

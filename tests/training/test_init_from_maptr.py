@@ -9,27 +9,20 @@ import dataclasses
 
 import pytest
 import torch
-from safetensors.torch import load_file
 from training_helpers import tiny_train_config
 
 from insmapper_ros.errors import CheckpointError
-from insmapper_ros.model import build_model, preset
-from insmapper_ros.model.checkpoint import load_state, save_checkpoint
+from insmapper_ros.model import preset
 from insmapper_ros.model.config import DecoderConfig, QueryConfig
-from insmapper_ros.model.import_maptr import convert_state_dict
 from insmapper_ros.training.dataset import BagDataset
 from insmapper_ros.training.trainer import IMAGE_PATHWAY_PREFIXES, Trainer
-from tests.model.maptr_helpers import fixture_dir
+from tests.model.maptr_helpers import imported_maptr_nano
 
 
 @pytest.fixture(scope='module')
 def maptr_checkpoint(tmp_path_factory):
-    config = preset('maptr_nano')
-    tensors, _ = convert_state_dict(load_file(str(fixture_dir() / 'weights.safetensors')), config)
-    model = build_model(config)
-    load_state(model, tensors)
     path = tmp_path_factory.mktemp('maptr') / 'maptr_nano.safetensors'
-    save_checkpoint(model.eval(), path)
+    model = imported_maptr_nano(path)
     return path, {k: v.clone() for k, v in model.state_dict().items()}
 
 
