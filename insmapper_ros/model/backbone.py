@@ -17,6 +17,7 @@ from torch import nn
 from insmapper_ros.errors import ConfigError
 from insmapper_ros.model.config import BackboneConfig
 from insmapper_ros.model.efficientnet import EfficientNetLite0, load_imagenet_weights
+from insmapper_ros.model.freezing import FreezableBackbone
 from insmapper_ros.model.state_dict import check_state_dict
 
 
@@ -78,7 +79,7 @@ _LAYOUTS: dict[int, tuple[type[nn.Module], tuple[int, int, int, int]]] = {
 }
 
 
-class ResNet(nn.Module):
+class ResNet(FreezableBackbone):
     """ResNet returning the stride-32 C5 map (or the stride-16 C4 map, without ``layer4``).
 
     Args:
@@ -125,23 +126,6 @@ class ResNet(nn.Module):
         stem = [self.conv1, self.bn1]
         last = min(self.frozen_stages, self.num_stages)
         return stem + [getattr(self, f'layer{i}') for i in range(1, last + 1)]
-
-    def _freeze(self) -> None:
-        for module in self._frozen_modules():
-            for param in module.parameters():
-                param.requires_grad_(False)
-
-    def train(self, mode: bool = True) -> ResNet:
-        """Set train/eval mode, keeping frozen stages and (``norm_eval``) BatchNorm in eval."""
-        super().train(mode)
-        if mode:
-            for module in self._frozen_modules():
-                module.eval()
-            if self.norm_eval:
-                for module in self.modules():
-                    if isinstance(module, nn.BatchNorm2d):
-                        module.eval()
-        return self
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) normalised images -> (B, C, H / s, W / s) features (C5 or C4).

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from insmapper_ros.errors import ConfigError
+from insmapper_ros.model.freezing import FreezableBackbone
 from insmapper_ros.model.state_dict import check_state_dict
 
 _BN = {'eps': 1e-3, 'momentum': 0.01}
@@ -88,7 +89,7 @@ class MBConvBlock(nn.Module):
         return out + x if self.skip else out
 
 
-class EfficientNetLite0(nn.Module):
+class EfficientNetLite0(FreezableBackbone):
     """EfficientNet-Lite0 returning the stride-16 or stride-32 feature map.
 
     Args:
@@ -131,23 +132,6 @@ class EfficientNetLite0(nn.Module):
         frozen = [block for block, stage in zip(self._blocks, self._stage_of_block, strict=True)
                   if stage < self.frozen_stages]
         return [self._conv_stem, self._bn0, *frozen]
-
-    def _freeze(self) -> None:
-        for module in self._frozen_modules():
-            for param in module.parameters():
-                param.requires_grad_(False)
-
-    def train(self, mode: bool = True) -> EfficientNetLite0:
-        """Set train/eval mode, keeping frozen stages and (``norm_eval``) BatchNorm in eval."""
-        super().train(mode)
-        if mode:
-            for module in self._frozen_modules():
-                module.eval()
-            if self.norm_eval:
-                for module in self.modules():
-                    if isinstance(module, nn.BatchNorm2d):
-                        module.eval()
-        return self
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) images normalised as ``(x - 127) / 128`` -> (B, C, H / s, W / s)."""
