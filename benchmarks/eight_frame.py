@@ -70,7 +70,10 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
             raise SystemExit(f'--set {key}: not a train field ({", ".join(sorted(types))})')
         kind = {'int': int, 'float': float, 'bool': lambda v: v.lower() in ('1', 'true'),
                 'str': str}[str(types[key]).replace("'", '')]
-        changes[key] = kind(value)
+        try:
+            changes[key] = kind(value)
+        except ValueError:
+            raise SystemExit(f'--set {key}={value}: not a {types[key]}') from None
     train_config = train_config.replace(
         max_steps=steps, warmup_steps=warmup, batch_size=2, seed=seed,
         checkpoint_every=10 ** 9, log_every=10 ** 9, val_every=10 ** 9, keep_checkpoints=0,
