@@ -116,8 +116,9 @@ def test_lockstep_names_the_camera_the_node_waits_for_and_the_bag_lacks(tmp_path
     try:
         result = _insmapper(['replay', str(bag), '--lockstep', '--rate', '0', '--no-progress',
                              '--discovery-timeout-s', '120', '--timeout-s', '600'], ros_env)
+        # The wait ends once the node subscribes; 60 s only bounds a slow discovery under load.
         paced = _insmapper(['replay', str(bag), '--rate', '0', '--no-progress',
-                            '--discovery-timeout-s', '2'], ros_env)
+                            '--discovery-timeout-s', '60'], ros_env)
     finally:
         node.send_signal(signal.SIGINT)
         node_log, _ = node.communicate(timeout=60)
