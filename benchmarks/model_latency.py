@@ -1,10 +1,10 @@
-"""Latency of ``Mapper.predict`` for one 6-camera 1600x900 frame, per preset, path and precision.
+"""Latency of ``MapPredictor.predict`` on one 6-camera 1600x900 frame, by preset, path, precision.
 
 Reports, per preset, path and precision: median and p90 milliseconds of preprocessing + model
-(the time ``Mapper.predict`` spends before decoding), the median of decoding alone (top-k and
-de-normalisation), the model-only median, parameter counts, and the ratio of the median to the
-first variant of the preset. Paths: ``plain`` (``Mapper(fast=False)``, the network as trained),
-``fast`` (the default fast path: BatchNorm folded, GKT rig cache, channels-last input;
+(the time ``MapPredictor.predict`` spends before decoding), the median of decoding alone (top-k
+and de-normalisation), the model-only median, parameter counts, and the ratio of the median to
+the first variant of the preset. Paths: ``plain`` (``MapPredictor(fast=False)``, the network as
+trained), ``fast`` (the default fast path: BatchNorm folded, GKT rig cache, channels-last input;
 docs/model.md "Fast path") and ``onnxruntime`` (the ``insmapper export-onnx`` file on
 onnxruntime's CPU provider, fp32 only; needs the ``onnx`` extra). The variants of a preset run
 interleaved, one frame each in turn, so that they share the machine's load. Weights are random
@@ -35,7 +35,7 @@ import torch
 from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import PRESETS, preset
 from insmapper_ros.model.insmapper import build_model
-from insmapper_ros.model.mapper import Mapper
+from insmapper_ros.model.mapper import MapPredictor
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
@@ -66,7 +66,7 @@ def _load() -> float:
 
 
 class OnnxRunner:
-    """``Mapper.predict_raw``'s preprocessing + an exported file on onnxruntime (CPU, fp32)."""
+    """``MapPredictor.predict_raw``'s preprocessing + an exported file on onnxruntime, CPU fp32."""
 
     def __init__(self, model: torch.nn.Module, threads: int, folder: Path) -> None:
         from insmapper_ros.model.onnx_export import export_onnx, onnx_session
@@ -107,7 +107,8 @@ def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: in
             if path == 'onnxruntime':
                 runners[path, precision] = OnnxRunner(model, threads, Path(folder))
             else:
-                runners[path, precision] = Mapper(model, device, precision, fast=path == 'fast')
+                runners[path, precision] = MapPredictor(model, device, precision,
+                                                        fast=path == 'fast')
     bev_range = bev_range_of(config.bev_range_m)
     times = {key: ([], [], []) for key in runners}  # predict, model, decode ms
     load_before = _load()
@@ -178,8 +179,8 @@ def main() -> None:
         for path in args.paths:
             for precision in (['fp32'] if path == 'onnxruntime' else args.precisions):
                 if precision == 'fp16' and args.device == 'cpu':
-                    print(f'{name:10s} {path:12s} fp16      skipped: fp16 needs CUDA (Mapper '
-                          'refuses it on CPU)')
+                    print(f'{name:10s} {path:12s} fp16      skipped: fp16 needs CUDA '
+                          '(MapPredictor refuses it on CPU)')
                     continue
                 if (path, precision) not in variants:
                     variants.append((path, precision))

@@ -1,11 +1,12 @@
 """Node overhead and replay throughput on a bag (default: the sample bag, preset ``small``).
 
 Runs InsMapperNode and the replay player in one process over DDS (localhost, a random domain).
-The node's mapper is wrapped to time each ``predict`` call; the replay runs in lockstep, so
+The node's predictor is wrapped to time each ``predict`` call; the replay runs in lockstep, so
 outputs pair one-to-one with calls. Per frame:
 
     overhead = processing_time_ms (receipt of the set's last image -> publish)
-               - model time (wall time of Mapper.predict, preprocessing and decoding included)
+               - model time (wall time of MapPredictor.predict, preprocessing and decoding
+                 included)
 
 i.e. synchronisation, JPEG decoding, checks, message building and publishing. Target: mean
 overhead <= 10 % of the model time for ``small``. Then a free-running replay (``--rate 0``,
@@ -32,16 +33,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class TimedMapper:
-    """Wraps a mapper; records the wall time of every ``predict`` in ms."""
+class TimedPredictor:
+    """Wraps a predictor; records the wall time of every ``predict`` in ms."""
 
-    def __init__(self, mapper) -> None:
-        self.mapper = mapper
+    def __init__(self, predictor) -> None:
+        self.predictor = predictor
         self.times_ms: list[float] = []
 
     def predict(self, *args, **kwargs):
         start = time.perf_counter()
-        out = self.mapper.predict(*args, **kwargs)
+        out = self.predictor.predict(*args, **kwargs)
         self.times_ms.append((time.perf_counter() - start) * 1e3)
         return out
 
@@ -75,29 +76,29 @@ def main() -> int:
     from rclpy.parameter import Parameter
 
     from insmapper_ros.bags import bag_topics, read_frames, read_rig
-    from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
+    from insmapper_ros.node.model_loader import LoadedPredictor, load_predictor
     from insmapper_ros.node.node import InsMapperNode
     from insmapper_ros.node.replay import ReplayConfig, run_replay
     from insmapper_ros.rig import default_camera_order
     from insmapper_ros.topics import image_cameras
 
     torch.set_num_threads(args.threads)
-    loaded = load_mapper(args.checkpoint, args.preset, args.device, args.precision)
-    timed = TimedMapper(loaded.mapper)
+    loaded = load_predictor(args.checkpoint, args.preset, args.device, args.precision)
+    timed = TimedPredictor(loaded.predictor)
     present = set(image_cameras(list(bag_topics(args.bag))).values())
     cameras = list(default_camera_order(present))
     # Warm-up call (first call allocates) on the bag's first frame, outside the node.
     rig = read_rig(args.bag, cameras)
     first = next(iter(read_frames(args.bag, cameras)))
-    loaded.mapper.predict([first.rgb(c) for c in cameras],
-                          [cam.intrinsics for cam in rig.cameras],
-                          [cam.base_from_optical for cam in rig.cameras], 0.3, 50)
+    loaded.predictor.predict([first.rgb(c) for c in cameras],
+                             [cam.intrinsics for cam in rig.cameras],
+                             [cam.base_from_optical for cam in rig.cameras], 0.3, 50)
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=random.randint(1, 99))
     node = InsMapperNode(
-        mapper_factory=lambda p: LoadedMapper(timed, loaded.description, loaded.device,
-                                              loaded.load_s),
+        predictor_factory=lambda p: LoadedPredictor(timed, loaded.description, loaded.device,
+                                                    loaded.load_s),
         context=context, parameter_overrides=[
             Parameter('cameras', value=cameras), Parameter('use_sim_time', value=True)])
     executor = SingleThreadedExecutor(context=context)

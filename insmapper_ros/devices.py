@@ -1,8 +1,9 @@
 """Device and precision names of inference and training: their one home, torch-free.
 
 The node's parameters (``model.device``, ``model.precision``), the inference
-:class:`~insmapper_ros.model.mapper.Mapper`, the demo and the trainer's config and command line
-all accept these names; a test checks that the mapper's dtype table covers :data:`PRECISIONS`.
+:class:`~insmapper_ros.model.mapper.MapPredictor`, the demo and the trainer's config and command
+line all accept these names; a test checks that the dtype table of
+:mod:`insmapper_ros.model.mapper` covers :data:`PRECISIONS`.
 """
 
 from __future__ import annotations

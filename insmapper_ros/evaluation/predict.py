@@ -3,7 +3,7 @@
 Shared by ``insmapper eval --checkpoint`` and the trainer's validation passes
 (:func:`insmapper_ros.training.validate.validate`). The frames come from a
 :class:`~insmapper_ros.bags.frame_cache.FrameCache` (the training dataset is one); each is
-preprocessed exactly as :class:`~insmapper_ros.model.mapper.Mapper` does
+preprocessed exactly as :class:`~insmapper_ros.model.mapper.MapPredictor` does
 (:func:`~insmapper_ros.model.preprocess.preprocess_frame`), without augmentation.
 
 Models that predict in another BEV frame (MapTR's, ``config.bev_frame = nuscenes_lidar``) run in

@@ -35,7 +35,7 @@ Rig cache (inference): everything the cross-attention derives from the projectio
 projected pillar cells, their validity, and per camera the BEV cells it sees, the flat kernel
 tap indices and the head mask: :class:`GatherPlan`) is the same for every frame while the
 calibration is unchanged. With :attr:`GKTViewTransformer.rig_cache` on (the inference
-:class:`~insmapper_ros.model.mapper.Mapper` turns it on; training never does) the last rig's
+:class:`~insmapper_ros.model.mapper.MapPredictor` turns it on; training never does) the last rig's
 values are kept, keyed on the projection tensor's values, image size and feature-map size.
 """
 
@@ -305,7 +305,7 @@ class GKTViewTransformer(nn.Module):
     Attributes:
         rig_cache: reuse the last rig's projected cells and :class:`GatherPlan` while the
             projections, image size and feature-map size are unchanged (eval mode only; off by
-            default, the inference mapper turns it on).
+            default, :class:`~insmapper_ros.model.mapper.MapPredictor` turns it on).
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,

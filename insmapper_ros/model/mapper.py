@@ -1,29 +1,29 @@
-"""``Mapper``: the inference entry point used by the ROS node, demos and evaluation.
+"""``MapPredictor``: the inference entry point used by the ROS node, demos and evaluation.
 
 One frame in (RGB uint8 images of any size, per-camera intrinsics and ``base_link <- optical``
 extrinsics), map elements in ``base_link`` out. Preprocessing (resize, pad, normalise, intrinsics
-change) happens inside, once; :meth:`Mapper.predict_raw` returns the raw :class:`ModelOutput`
-and :attr:`Mapper.last_timing` splits the time of the last call into preprocessing, model and
+change) happens inside, once; :meth:`MapPredictor.predict_raw` returns the raw :class:`ModelOutput`
+and :attr:`MapPredictor.last_timing` splits the time of the last call into preprocessing, model and
 decoding.
 
 BEV frame: a model whose ``config.bev_frame`` is not ``base_link`` (MapTR's, in the nuScenes
-LIDAR_TOP frame) runs in the frame given by :attr:`Mapper.base_from_bev` (default: the virtual
-nuScenes lidar pose, :mod:`insmapper_ros.model.bev_frame`); cameras are re-expressed in it before
-the projection and predictions are converted back, so :meth:`Mapper.predict` always returns
-``base_link``. can_bus: models with MapTR's can_bus MLP take an optional (18,) vector per call
-(None = zeros), single-frame-zeroed as MapTR does.
+LIDAR_TOP frame) runs in the frame given by :attr:`MapPredictor.base_from_bev` (default: the
+virtual nuScenes lidar pose, :mod:`insmapper_ros.model.bev_frame`); cameras are re-expressed in it
+before the projection and predictions are converted back, so :meth:`MapPredictor.predict` always
+returns ``base_link``. can_bus: models with MapTR's can_bus MLP take an optional (18,) vector per
+call (None = zeros), single-frame-zeroed as MapTR does.
 
 Precision: ``fp32`` everywhere; ``bf16`` runs the model under ``torch.autocast`` (CPU or CUDA);
 ``fp16`` needs CUDA and is refused on CPU with a :class:`ConfigError` (CPU half-precision kernels
 are slow or missing). ``auto`` (:func:`resolve_precision`) picks ``bf16`` where the hardware has
 fast bf16 (a CPU with AVX512-BF16 or AMX, a CUDA device with bf16 support) and ``fp32``
-elsewhere; :attr:`Mapper.precision` is the one chosen, and it is logged.
+elsewhere; :attr:`MapPredictor.precision` is the one chosen, and it is logged.
 
-Fast path (``fast=True``, the default; docs/model.md "Fast path"): the mapper runs an inference
+Fast path (``fast=True``, the default; docs/model.md "Fast path"): the predictor runs an inference
 copy of the network (:func:`inference_model`) with every BatchNorm folded into the convolution
 before it and the GKT rig cache on (the projection-derived gather plan is reused while the
 calibration is unchanged), feeds it channels-last images and runs it under
-``torch.inference_mode``. :attr:`Mapper.model` stays the unmodified network (checkpoints are
+``torch.inference_mode``. :attr:`MapPredictor.model` stays the unmodified network (checkpoints are
 saved from it). ``fast=False`` is the plain path the fast one is tested against.
 """
 
@@ -56,7 +56,7 @@ from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
 PRECISIONS = {'fp32': torch.float32, 'fp16': torch.float16, 'bf16': torch.bfloat16}
-# The precision names Mapper accepts: a dtype of PRECISIONS, or 'auto' (resolve_precision).
+# The precision names MapPredictor accepts: a dtype of PRECISIONS, or 'auto' (resolve_precision).
 PRECISION_CHOICES = ('auto', *PRECISIONS)
 # /proc/cpuinfo flags of CPUs whose bf16 matrix kernels beat fp32 (oneDNN uses them).
 _BF16_CPU_FLAGS = ('avx512_bf16', 'amx_bf16')
@@ -180,7 +180,7 @@ def inference_model(model: InsMapper) -> InsMapper:
     return fast
 
 
-class Mapper:
+class MapPredictor:
     """A ready-to-run model on a device at a precision; build with a ``from_*`` constructor.
 
     Args:
@@ -235,13 +235,13 @@ class Mapper:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = 'auto', precision: str = 'fp32',
-                        expected_preset: str | None = None, fast: bool = True) -> Mapper:
+                        expected_preset: str | None = None, fast: bool = True) -> MapPredictor:
         """Load a checkpoint (see :func:`insmapper_ros.model.checkpoint.load_model`)."""
         return cls(load_model(path, expected_preset), device, precision, fast)
 
     @classmethod
     def from_config(cls, config: ModelConfig, device: str = 'auto', precision: str = 'fp32',
-                    seed: int | None = 0, fast: bool = True) -> Mapper:
+                    seed: int | None = 0, fast: bool = True) -> MapPredictor:
         """A model with fresh (random, seeded) weights, for tests, demos and benchmarks."""
         if seed is not None:
             torch.manual_seed(seed)

@@ -1,4 +1,4 @@
-"""Frame preprocessing shared by :class:`~insmapper_ros.model.mapper.Mapper` and the trainer.
+"""Frame preprocessing shared by :class:`~insmapper_ros.model.mapper.MapPredictor` and the trainer.
 
 One frame = N RGB uint8 images of any size, their 3x3 intrinsics and 4x4 ``base_link <- optical``
 extrinsics. Each image is scaled by ``s = min(H / h, W / w)`` (bilinear, as mmcv's ``imrescale``),

@@ -1,7 +1,8 @@
-"""Load the mapper the node runs, from a checkpoint or as fresh weights of a preset / config.
+"""Load the predictor the node runs, from a checkpoint or as fresh weights of a preset / config.
 
 The model code (:mod:`insmapper_ros.model.mapper`) is imported lazily so the node's ROS-free
-pieces and their tests do not pay for torch. :class:`MapperLike` is the one call the node needs.
+pieces and their tests do not pay for torch. :class:`PredictorLike` is the one call the node
+needs.
 """
 
 from __future__ import annotations
@@ -20,12 +21,12 @@ from insmapper_ros.node.errors import NodeStartError
 _LOG = logging.getLogger(__name__)
 
 
-class MapperLike(Protocol):
+class PredictorLike(Protocol):
     """What the node calls: one synchronised frame in, map elements in ``base_link`` out.
 
-    A :class:`~insmapper_ros.model.mapper.Mapper` also has ``config`` (its ``bev_frame`` and
+    A :class:`~insmapper_ros.model.mapper.MapPredictor` also has ``config`` (its ``bev_frame`` and
     ``num_classes``), a settable ``base_from_bev`` and ``uses_can_bus``; the node uses them when
-    present (then ``predict`` also takes ``can_bus=``) and treats a mapper without them as one
+    present (then ``predict`` also takes ``can_bus=``) and treats a predictor without them as one
     that predicts the four classes in base_link with no can_bus input.
     """
 
@@ -45,18 +46,18 @@ class MapperLike(Protocol):
 
 
 @dataclass(frozen=True)
-class LoadedMapper:
-    """A loaded mapper and a one-line description for the log and diagnostics.
+class LoadedPredictor:
+    """A loaded predictor and a one-line description for the log and diagnostics.
 
     Attributes:
-        mapper: the mapper.
+        predictor: the predictor.
         description: e.g. ``checkpoint /path/x.pt`` or ``FRESH WEIGHTS (preset small)``.
         device: the torch device it runs on, e.g. ``cpu``.
         load_s: seconds the load took.
         fresh: True for random weights (no checkpoint): outputs are not meaningful.
     """
 
-    mapper: MapperLike
+    predictor: PredictorLike
     description: str
     device: str
     load_s: float
@@ -94,8 +95,8 @@ def _check_finite(model: object, path: Path) -> None:
                              'refusing to run it')
 
 
-def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
-                threads: int = 0) -> LoadedMapper:
+def load_predictor(checkpoint: str, preset: str, device: str, precision: str,
+                   threads: int = 0) -> LoadedPredictor:
     """Load from ``checkpoint``, the bundled checkpoint, or fresh weights of ``preset``.
 
     Args:
@@ -113,7 +114,7 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
     try:
         from insmapper_ros.model.config import load_config
         from insmapper_ros.model.config import preset as preset_config
-        from insmapper_ros.model.mapper import Mapper
+        from insmapper_ros.model.mapper import MapPredictor
 
         if threads > 0:
             import torch
@@ -123,19 +124,19 @@ def load_mapper(checkpoint: str, preset: str, device: str, precision: str,
         if path is not None:
             if not path.is_file():
                 raise NodeStartError(f'model.checkpoint {str(path)!r} does not exist')
-            mapper = Mapper.from_checkpoint(path, device, precision)
-            _check_finite(mapper.model, path)
+            predictor = MapPredictor.from_checkpoint(path, device, precision)
+            _check_finite(predictor.model, path)
             description = f'checkpoint {path}'
         else:
             is_file = preset.endswith(('.yaml', '.yml'))
             config = load_config(preset) if is_file else preset_config(preset)
-            mapper = Mapper.from_config(config, device=device, precision=precision)
+            predictor = MapPredictor.from_config(config, device=device, precision=precision)
             description = (f'FRESH WEIGHTS ({"config " if is_file else "preset "}{preset}): no '
                            'checkpoint given or bundled, outputs are not meaningful')
     except NodeStartError:
         raise
     except Exception as err:  # noqa: BLE001 - any load failure stops the node with one line
         raise NodeStartError(f'cannot load the model ({type(err).__name__}: {err})') from err
-    description += f' [precision {mapper.precision}]'  # the resolved one ('auto' -> bf16/fp32)
-    return LoadedMapper(mapper, description, str(mapper.device), time.monotonic() - start,
-                        fresh=path is None)
+    description += f' [precision {predictor.precision}]'  # the resolved one ('auto' -> bf16/fp32)
+    return LoadedPredictor(predictor, description, str(predictor.device), time.monotonic() - start,
+                           fresh=path is None)

@@ -12,9 +12,9 @@ Outputs carry ``header.stamp`` = the set stamp (the reference camera's stamp) an
 publish, on the monotonic wall clock (never sim time).
 
 MapTR's models (docs/node.md, "MapTR models"): ``model.bev_frame`` places their BEV frame
-(default, TF frame or numbers) and sets the mapper's ``base_from_bev``; models with the can_bus
-MLP get the vector of :func:`~insmapper_ros.online.can_bus.build_can_bus` from the newest
-``can_bus.odometry_topic`` / ``can_bus.imu_topic`` messages (zeros without them), and
+(default, TF frame or numbers) and sets the predictor's ``base_from_bev``; models with the
+can_bus MLP get the vector of :func:`~insmapper_ros.online.can_bus.build_can_bus` from the
+newest ``can_bus.odometry_topic`` / ``can_bus.imu_topic`` messages (zeros without them), and
 /diagnostics names the source. A model without the centerline class says so once at start.
 """
 
@@ -46,7 +46,7 @@ from insmapper_ros.map_element import CLASS_NAMES
 from insmapper_ros.node.calibration import load_extrinsics_file
 from insmapper_ros.node.diagnostics import HealthSnapshot, build_entries, entries_to_msg
 from insmapper_ros.node.errors import NodeStartError
-from insmapper_ros.node.model_loader import LoadedMapper, load_mapper
+from insmapper_ros.node.model_loader import LoadedPredictor, load_predictor
 from insmapper_ros.node.params import PARAMETERS, NodeParams, bev_frame_pose, validate
 from insmapper_ros.online.can_bus import ImuReading, OdometryReading, build_can_bus
 from insmapper_ros.online.frame import FrameAssembler, FrameFaults, FrameInputs
@@ -75,20 +75,20 @@ INPUT_QOS_PROFILES = {
 }
 LOG_THROTTLE_S = 5.0
 
-MapperFactory = Callable[[NodeParams], LoadedMapper]
+PredictorFactory = Callable[[NodeParams], LoadedPredictor]
 
 
-def _default_factory(params: NodeParams) -> LoadedMapper:
-    return load_mapper(params.model_checkpoint, params.model_preset, params.model_device,
-                       params.model_precision, params.model_threads)
+def _default_factory(params: NodeParams) -> LoadedPredictor:
+    return load_predictor(params.model_checkpoint, params.model_preset, params.model_device,
+                          params.model_precision, params.model_threads)
 
 
 class InsMapperNode(Node):
     """The mapper node; see the module docstring.
 
     Args:
-        mapper_factory: builds the mapper from the parameters (tests inject a fake one);
-            defaults to :func:`~insmapper_ros.node.model_loader.load_mapper`.
+        predictor_factory: builds the predictor from the parameters (tests inject a fake one);
+            defaults to :func:`~insmapper_ros.node.model_loader.load_predictor`.
         **kwargs: passed to :class:`rclpy.node.Node` (e.g. ``parameter_overrides``).
 
     Raises:
@@ -96,7 +96,7 @@ class InsMapperNode(Node):
             does not load, with one line naming what failed.
     """
 
-    def __init__(self, mapper_factory: MapperFactory | None = None, **kwargs: Any) -> None:
+    def __init__(self, predictor_factory: PredictorFactory | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         # Dynamic typing: the on-set validator checks types itself (and accepts 0 for 0.0),
         # so a YAML value of the wrong type gets a reason instead of a traceback.
@@ -120,7 +120,7 @@ class InsMapperNode(Node):
                 self._file_extrinsics = load_extrinsics_file(p.calibration_file, p.frame_id)
             except CalibrationError as err:
                 raise NodeStartError(str(err)) from err
-        self._loaded = (mapper_factory or _default_factory)(p)
+        self._loaded = (predictor_factory or _default_factory)(p)
         log = self.get_logger()
         log.info(f'model: {self._loaded.description} on {self._loaded.device} '
                  f'({self._loaded.load_s:.1f} s to load)')
@@ -189,14 +189,14 @@ class InsMapperNode(Node):
         Raises:
             NodeStartError: for a ``model.bev_frame`` the model cannot take.
         """
-        mapper, log = self._loaded.mapper, self.get_logger()
-        config = getattr(mapper, 'config', None)
+        predictor, log = self._loaded.predictor, self.get_logger()
+        config = getattr(predictor, 'config', None)
         model_frame = getattr(config, 'bev_frame', 'base_link')
         self._bev_tf_frame = ''
         # '' for a base_link model: /diagnostics reports bev_frame only for the others
         self._bev_description = '' if model_frame == 'base_link' else f'default ({model_frame})'
         if p.model_bev_frame and p.model_bev_frame != p.frame_id:
-            if model_frame == 'base_link' or not hasattr(mapper, 'base_from_bev'):
+            if model_frame == 'base_link' or not hasattr(predictor, 'base_from_bev'):
                 raise NodeStartError(f'model.bev_frame {p.model_bev_frame!r}: this model '
                                      f'predicts in base_link; leave model.bev_frame empty')
             try:
@@ -205,16 +205,16 @@ class InsMapperNode(Node):
                     self._bev_tf_frame = p.model_bev_frame
                     self._bev_description = f'tf {p.frame_id} <- {p.model_bev_frame}'
                 else:
-                    mapper.base_from_bev = pose
+                    predictor.base_from_bev = pose
                     self._bev_description = f'pose {p.model_bev_frame}'
             except ConfigError as err:
                 raise NodeStartError(f'model.bev_frame: {err}') from err
         elif p.model_bev_frame and model_frame != 'base_link':
-            mapper.base_from_bev = np.eye(4)
+            predictor.base_from_bev = np.eye(4)
             self._bev_description = p.frame_id
         if self._bev_description:
             log.info(f'model BEV frame ({model_frame}): {self._bev_description}')
-        self._uses_can_bus = bool(getattr(mapper, 'uses_can_bus', False))
+        self._uses_can_bus = bool(getattr(predictor, 'uses_can_bus', False))
         self._odometry: OdometryReading | None = None
         self._imu: ImuReading | None = None
         self._can_bus_source = 'zeros' if self._uses_can_bus else ''
@@ -364,7 +364,7 @@ class InsMapperNode(Node):
         self._publish(synced, frame)
 
     def _update_bev_frame(self) -> bool:
-        """Look ``model.bev_frame`` up in /tf_static and set the mapper's ``base_from_bev``.
+        """Look ``model.bev_frame`` up in /tf_static and set the predictor's ``base_from_bev``.
 
         Returns:
             False (fault counted as ``fault/bev_frame/<frame>``) when there is no transform yet.
@@ -374,9 +374,9 @@ class InsMapperNode(Node):
         except ConversionError as err:
             self._fault(self._bev_tf_frame, 'bev_frame', f'model.bev_frame: {err}')
             return False
-        mapper = self._loaded.mapper
-        if not np.array_equal(pose, mapper.base_from_bev):  # type: ignore[attr-defined]
-            mapper.base_from_bev = pose  # type: ignore[attr-defined]
+        predictor = self._loaded.predictor
+        if not np.array_equal(pose, predictor.base_from_bev):  # type: ignore[attr-defined]
+            predictor.base_from_bev = pose  # type: ignore[attr-defined]
         return True
 
     def _publish(self, synced: SyncedSet, frame: FrameInputs) -> None:
@@ -386,9 +386,10 @@ class InsMapperNode(Node):
         if self._uses_can_bus:
             extra['can_bus'], self._can_bus_source = build_can_bus(
                 synced.stamp_ns, self._odometry, self._imu, p.can_bus_max_age_s)
-        elements = self._loaded.mapper.predict(frame.images, frame.intrinsics,
-                                               frame.base_from_optical, p.output_score_threshold,
-                                               p.output_max_elements, **extra)
+        elements = self._loaded.predictor.predict(frame.images, frame.intrinsics,
+                                                  frame.base_from_optical,
+                                                  p.output_score_threshold,
+                                                  p.output_max_elements, **extra)
         model_ms = (time.monotonic_ns() - start_ns) / 1e6
         elements = [e if e.frame_id == p.frame_id else dataclasses.replace(e, frame_id=p.frame_id)
                     for e in elements]

@@ -2,7 +2,7 @@
 its three classes.
 
 ``predict_dataset`` (``insmapper eval --checkpoint`` and validation) must give the node's map:
-the same elements as :class:`~insmapper_ros.model.mapper.Mapper` on the same frame, which the
+the same elements as :class:`~insmapper_ros.model.mapper.MapPredictor` on the same frame, which the
 MapTR end-to-end test holds against MapTR's own outputs.
 """
 
@@ -13,7 +13,7 @@ import torch
 from insmapper_ros.bags.frame_cache import FrameCache
 from insmapper_ros.evaluation.cli import main as eval_main
 from insmapper_ros.evaluation.predict import predict_dataset
-from insmapper_ros.model.mapper import Mapper
+from insmapper_ros.model.mapper import MapPredictor
 from tests.model.maptr_helpers import imported_maptr_nano
 
 
@@ -29,7 +29,7 @@ def maptr(tmp_path_factory):
     return model.eval(), root / 'maptr_nano.safetensors', bag
 
 
-def test_predict_dataset_gives_the_mappers_map_in_base_link(maptr):
+def test_predict_dataset_gives_the_predictors_map_in_base_link(maptr):
     torch.set_num_threads(1)
     model, _, bag = maptr
     frames = FrameCache([bag], model.config)
@@ -37,8 +37,8 @@ def test_predict_dataset_gives_the_mappers_map_in_base_link(maptr):
     # raw images: MapTR's preprocessing normalises before it resizes
     assert frame.images[0].shape[:2] == (180, 320)
     ours = predict_dataset(model, frames, torch.device('cpu'), batch_size=1)[0]
-    mapper = Mapper(model, device='cpu')
-    expected = mapper.predict(list(frame.images), frame.intrinsics, frame.base_from_optical)
+    predictor = MapPredictor(model, device='cpu')
+    expected = predictor.predict(list(frame.images), frame.intrinsics, frame.base_from_optical)
     assert len(ours) == len(expected) == 50
     assert all(a.category == b.category for a, b in zip(ours, expected, strict=True))
     np.testing.assert_allclose(np.concatenate([e.points_m for e in ours]),

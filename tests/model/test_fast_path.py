@@ -23,7 +23,7 @@ from insmapper_ros.model.config import BackboneConfig, InputConfig
 from insmapper_ros.model.gkt import GKTViewTransformer
 from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.mapper import (
-    Mapper,
+    MapPredictor,
     fold_batch_norms,
     inference_model,
     resolve_precision,
@@ -75,12 +75,12 @@ def assert_outputs_close(a, b, atol=TOLERANCE):
 @pytest.mark.parametrize('config', [tiny_config(), lite_config()], ids=['resnet', 'lite'])
 def test_fast_path_equals_plain_path(config, frame):
     model = trained_looking(config)
-    plain = Mapper(model, device='cpu', fast=False)
-    fast = Mapper(model, device='cpu')
+    plain = MapPredictor(model, device='cpu', fast=False)
+    fast = MapPredictor(model, device='cpu')
     assert fast.fast and not plain.fast
     assert_outputs_close(fast.predict_raw(*frame), plain.predict_raw(*frame))
     assert_outputs_close(fast.predict_raw(*frame), plain.predict_raw(*frame))  # cached rig
-    # the mapper's own model is untouched: every BatchNorm still there, same state dict keys
+    # the predictor's own model is untouched: every BatchNorm still there, same state dict keys
     assert fast.model is model
     assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())
     assert set(model.state_dict()) == set(build_model(config).state_dict())
@@ -112,8 +112,8 @@ def test_batch_norm_in_training_mode_is_not_folded():
 
 def test_rig_cache_follows_a_calibration_change(frame, monkeypatch):
     model = trained_looking(tiny_config())
-    fast = Mapper(model, device='cpu')
-    plain = Mapper(model, device='cpu', fast=False)
+    fast = MapPredictor(model, device='cpu')
+    plain = MapPredictor(model, device='cpu', fast=False)
     calls = []
     original = GKTViewTransformer.rig_geometry
 
@@ -172,8 +172,8 @@ def test_auto_precision(monkeypatch):
     assert resolve_precision('fp32', cpu) == 'fp32' and resolve_precision('bf16', cpu) == 'bf16'
     with pytest.raises(ConfigError, match="precision = 'fp8'"):
         resolve_precision('fp8', cpu)
-    mapper = Mapper.from_config(tiny_config(), device='cpu', precision='auto')
-    assert mapper.precision == 'fp32'
+    predictor = MapPredictor.from_config(tiny_config(), device='cpu', precision='auto')
+    assert predictor.precision == 'fp32'
 
 
 def test_cpu_bf16_probe_falls_back_to_cpuinfo(monkeypatch):
@@ -189,16 +189,16 @@ def test_bf16_costs_at_most_half_a_point_of_map_on_the_sample_bag():
     from insmapper_ros.bags.frame_cache import FrameCache
     from insmapper_ros.evaluation.predict import score_predictions
 
-    fp32 = Mapper.from_checkpoint(CHECKPOINT, device='cpu', precision='fp32')
-    bf16 = Mapper(fp32.model, device='cpu', precision='bf16')
+    fp32 = MapPredictor.from_checkpoint(CHECKPOINT, device='cpu', precision='fp32')
+    bf16 = MapPredictor(fp32.model, device='cpu', precision='bf16')
     frames = FrameCache([SAMPLE_BAG], fp32.config)
     scores = {}
-    for name, mapper in (('fp32', fp32), ('bf16', bf16)):
+    for name, predictor in (('fp32', fp32), ('bf16', bf16)):
         predictions = []
         for i in range(len(frames)):
             f = frames.frame(i)
-            predictions.append(mapper.predict([np.asarray(im) for im in f.images],
-                                              f.intrinsics, f.base_from_optical))
+            predictions.append(predictor.predict([np.asarray(im) for im in f.images],
+                                                 f.intrinsics, f.base_from_optical))
         scores[name] = score_predictions(frames, predictions).mean_ap
     assert scores['fp32'] > 0.02  # the checkpoint predicts something to lose
     assert abs(scores['bf16'] - scores['fp32']) <= 0.005, scores

@@ -1,10 +1,10 @@
-"""MapTR presets in our pipeline: fixed-scale preprocessing, the BEV frame, can_bus, Mapper.
+"""MapTR presets in our pipeline: fixed-scale preprocessing, the BEV frame, can_bus, MapPredictor.
 
 The fixture's rig (``cam2ego``, ``lidar2ego``, ``cam_intrinsic``) and its ``lidar2img`` (built by
 MapTR's ``get_data_info`` and ``RandomScaleImageMultiViewImage``) hold our preprocessing and frame
-conversion against MapTR's; the Mapper end-to-end check feeds the fixture's network-resolution
-images through ``Mapper.predict`` (scale 1.0, intrinsics pre-scaled) and compares the base_link
-map with MapTR's lidar-frame result moved by ``lidar2ego``.
+conversion against MapTR's; the MapPredictor end-to-end check feeds the fixture's
+network-resolution images through ``MapPredictor.predict`` (scale 1.0, intrinsics pre-scaled) and
+compares the base_link map with MapTR's lidar-frame result moved by ``lidar2ego``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from insmapper_ros.model.bev_frame import (
     pose_transform,
 )
 from insmapper_ros.model.config import InputConfig
-from insmapper_ros.model.mapper import Mapper
+from insmapper_ros.model.mapper import MapPredictor
 from insmapper_ros.model.preprocess import fixed_scale_size, preprocess_frame
 from tests.model.maptr_helpers import fixture_dir, load_case
 
@@ -94,7 +94,7 @@ def test_fixed_scale_normalises_before_resizing_and_pads_with_zeros():
 
 
 @pytest.fixture(scope='module')
-def nano_mapper():
+def nano_predictor():
     from safetensors.torch import load_file
 
     from insmapper_ros.model.checkpoint import load_state
@@ -107,24 +107,24 @@ def nano_mapper():
     state = load_file(str(fixture_dir() / 'weights.safetensors'))
     model = build_model(config)
     load_state(model, convert_state_dict(state, config)[0])
-    return Mapper(model, device='cpu')
+    return MapPredictor(model, device='cpu')
 
 
 @pytest.mark.parametrize('case', [0, 1])
-def test_mapper_predicts_maptr_map_in_base_link(nano_mapper, case):
+def test_predictor_predicts_maptr_map_in_base_link(nano_predictor, case):
     inputs, outputs, _ = load_case(case)
     lidar2ego = np.array(_metas(case)['lidar2ego'])
     ks = inputs['cam_intrinsic'][:, :3, :3] * np.array([[0.2], [0.2], [1.0]])
     images = list(inputs['img_u8'])
     # the BEV frame of this case is its own lidar pose (the default is the nuScenes lidar pose)
-    original, nano_mapper.base_from_bev = nano_mapper.base_from_bev, lidar2ego
+    original, nano_predictor.base_from_bev = nano_predictor.base_from_bev, lidar2ego
     try:
-        raw = nano_mapper.predict_raw(images, ks, inputs['cam2ego'],
-                                      can_bus=inputs['can_bus_raw'])
-        elements = nano_mapper.predict(images, ks, inputs['cam2ego'],
-                                       can_bus=inputs['can_bus_raw'])
+        raw = nano_predictor.predict_raw(images, ks, inputs['cam2ego'],
+                                         can_bus=inputs['can_bus_raw'])
+        elements = nano_predictor.predict(images, ks, inputs['cam2ego'],
+                                          can_bus=inputs['can_bus_raw'])
     finally:
-        nano_mapper.base_from_bev = original
+        nano_predictor.base_from_bev = original
     # normalisation by 1/std instead of /std and float64 -> float32 projections: tiny changes
     assert np.abs(raw.pred_logits.numpy() - outputs['last_cls_scores']).max() < 1e-4
     assert np.abs(raw.pred_points.numpy() - outputs['last_pts_preds']).max() < 1e-4
@@ -137,22 +137,23 @@ def test_mapper_predicts_maptr_map_in_base_link(nano_mapper, case):
     assert sorted(e.category for e in elements) == sorted(outputs['result_labels_3d'].tolist())
 
 
-def test_mapper_bev_frame_is_configurable(nano_mapper):
+def test_predictor_bev_frame_is_configurable(nano_predictor):
     inputs, _, _ = load_case(0)
     ks = inputs['cam_intrinsic'][:, :3, :3] * np.array([[0.2], [0.2], [1.0]])
     images = list(inputs['img_u8'])
-    default = nano_mapper.predict(images, ks, inputs['cam2ego'])
-    original = nano_mapper.base_from_bev
+    default = nano_predictor.predict(images, ks, inputs['cam2ego'])
+    original = nano_predictor.base_from_bev
     try:
         # the same rig seen from a BEV frame 2 m further ahead: a different map
-        nano_mapper.base_from_bev = parse_pose('2.943713 0 1.84023 -90')
-        moved = nano_mapper.predict(images, ks, inputs['cam2ego'])
+        nano_predictor.base_from_bev = parse_pose('2.943713 0 1.84023 -90')
+        moved = nano_predictor.predict(images, ks, inputs['cam2ego'])
     finally:
-        nano_mapper.base_from_bev = original
+        nano_predictor.base_from_bev = original
     shifts = [np.abs(a.points_m - b.points_m).max() for a, b in zip(default, moved, strict=True)]
     assert max(shifts) > 0.5
     with pytest.raises(ConfigError, match='predicts in base_link'):
-        Mapper(build_model(preset('small')), device='cpu').base_from_bev = parse_pose('1 0 0 0')
+        small = MapPredictor(build_model(preset('small')), device='cpu')
+        small.base_from_bev = parse_pose('1 0 0 0')
 
 
 def test_elements_to_base_moves_points():

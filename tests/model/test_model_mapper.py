@@ -7,15 +7,15 @@ from insmapper_ros.errors import CalibrationError, ConfigError, InputError
 from insmapper_ros.geometry import BevRange
 from insmapper_ros.map_element import Category, MapElement
 from insmapper_ros.model.checkpoint import save_checkpoint
-from insmapper_ros.model.mapper import Mapper
+from insmapper_ros.model.mapper import MapPredictor
 from insmapper_ros.model.outputs import LayerOutput, ModelOutput
 from insmapper_ros.model.postprocess import postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
 
 @pytest.fixture(scope='module')
-def mapper():
-    return Mapper.from_config(tiny_config(), device='cpu')
+def predictor():
+    return MapPredictor.from_config(tiny_config(), device='cpu')
 
 
 @pytest.fixture(scope='module')
@@ -24,8 +24,8 @@ def frame():
     return random_images(6), ks, ts
 
 
-def test_predict_returns_sorted_map_elements(mapper, frame):
-    elements = mapper.predict(*frame)
+def test_predict_returns_sorted_map_elements(predictor, frame):
+    elements = predictor.predict(*frame)
     assert 0 < len(elements) <= 12  # Q * K = 3 * 4 for the tiny model
     assert all(isinstance(e, MapElement) and e.frame_id == 'base_link' for e in elements)
     scores = [e.score for e in elements]
@@ -33,98 +33,98 @@ def test_predict_returns_sorted_map_elements(mapper, frame):
     for e in elements:
         assert e.points_m.shape == (4, 2) and e.points_m.dtype == np.float64
         assert (np.abs(e.points_m[:, 0]) <= 30).all() and (np.abs(e.points_m[:, 1]) <= 15).all()
-    assert mapper.last_timing.model_ms > 0 and mapper.last_timing.decode_ms > 0
-    assert len(mapper.predict(*frame, max_elements=3)) == 3
+    assert predictor.last_timing.model_ms > 0 and predictor.last_timing.decode_ms > 0
+    assert len(predictor.predict(*frame, max_elements=3)) == 3
     threshold = scores[len(scores) // 2]
-    assert all(e.score >= threshold for e in mapper.predict(*frame, score_threshold=threshold))
+    assert all(e.score >= threshold for e in predictor.predict(*frame, score_threshold=threshold))
 
 
-def test_predict_raw_matches_the_model(mapper, frame):
-    out = mapper.predict_raw(*frame)
-    images, projections = preprocess_frame(*frame, mapper.config.input)
+def test_predict_raw_matches_the_model(predictor, frame):
+    out = predictor.predict_raw(*frame)
+    images, projections = preprocess_frame(*frame, predictor.config.input)
     with torch.no_grad():
-        direct = mapper.model(images[None], projections[None])
+        direct = predictor.model(images[None], projections[None])
     torch.testing.assert_close(out.pred_points, direct.pred_points)
-    assert mapper.last_timing.decode_ms == 0.0
+    assert predictor.last_timing.decode_ms == 0.0
 
 
-def test_from_checkpoint(mapper, frame, tmp_path):
+def test_from_checkpoint(predictor, frame, tmp_path):
     path = tmp_path / 'm.safetensors'
-    save_checkpoint(mapper.model, path)
-    other = Mapper.from_checkpoint(path, device='cpu')
-    assert other.config == mapper.config and other.device.type == 'cpu'
+    save_checkpoint(predictor.model, path)
+    other = MapPredictor.from_checkpoint(path, device='cpu')
+    assert other.config == predictor.config and other.device.type == 'cpu'
     assert other.precision == 'fp32'
-    a, b = mapper.predict(*frame), other.predict(*frame)
+    a, b = predictor.predict(*frame), other.predict(*frame)
     assert [e.score for e in a] == [e.score for e in b]
 
 
 def test_device_and_precision_validation():
-    model = Mapper.from_config(tiny_config(), device='cpu').model
+    model = MapPredictor.from_config(tiny_config(), device='cpu').model
     with pytest.raises(ConfigError, match="device = 'tpu'"):
-        Mapper(model, device='tpu')
+        MapPredictor(model, device='tpu')
     with pytest.raises(ConfigError, match="precision = 'int8'"):
-        Mapper(model, device='cpu', precision='int8')
+        MapPredictor(model, device='cpu', precision='int8')
     with pytest.raises(ConfigError, match='fp16'):
-        Mapper(model, device='cpu', precision='fp16')
+        MapPredictor(model, device='cpu', precision='fp16')
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match='CUDA is not available'):
-            Mapper(model, device='cuda')
+            MapPredictor(model, device='cuda')
 
 
 def test_bf16_on_cpu_runs_close_to_fp32(frame):
-    fp32 = Mapper.from_config(tiny_config(), device='cpu')
-    bf16 = Mapper(fp32.model, device='cpu', precision='bf16')
+    fp32 = MapPredictor.from_config(tiny_config(), device='cpu')
+    bf16 = MapPredictor(fp32.model, device='cpu', precision='bf16')
     a, b = fp32.predict_raw(*frame), bf16.predict_raw(*frame)
     assert b.pred_points.dtype == torch.float32
     assert (a.pred_points - b.pred_points).abs().max() < 0.1
 
 
-def test_camera_count_and_image_validation(mapper, frame):
+def test_camera_count_and_image_validation(predictor, frame):
     images, ks, ts = frame
     with pytest.raises(InputError, match='got 5 images'):
-        mapper.predict(images[:5], ks[:5], ts[:5])
+        predictor.predict(images[:5], ks[:5], ts[:5])
     bad = list(images)
     bad[2] = images[2].astype(np.float32)
     with pytest.raises(InputError, match='camera 2: image dtype must be uint8, got float32'):
-        mapper.predict(bad, ks, ts)
+        predictor.predict(bad, ks, ts)
     bad[2] = images[2][..., 0]
     with pytest.raises(InputError, match=r'camera 2: image must be HxWx3 RGB, got shape \(90, 1'):
-        mapper.predict(bad, ks, ts)
+        predictor.predict(bad, ks, ts)
     bad[2] = np.zeros((90, 160, 4), np.uint8)
     with pytest.raises(InputError, match=r'camera 2: .*\(90, 160, 4\)'):
-        mapper.predict(bad, ks, ts)
+        predictor.predict(bad, ks, ts)
     bad[2] = 'image'
     with pytest.raises(InputError, match='camera 2: image must be a numpy array'):
-        mapper.predict(bad, ks, ts)
+        predictor.predict(bad, ks, ts)
 
 
-def test_calibration_validation(mapper, frame):
+def test_calibration_validation(predictor, frame):
     images, ks, ts = frame
     k_bad = ks.copy()
     k_bad[4, 0, 2] = np.nan
     with pytest.raises(CalibrationError, match='camera 4: invalid intrinsics'):
-        mapper.predict(images, k_bad, ts)
+        predictor.predict(images, k_bad, ts)
     k_bad = ks.copy()
     k_bad[1, 0, 0] = -5.0
     with pytest.raises(CalibrationError, match='camera 1: invalid intrinsics'):
-        mapper.predict(images, k_bad, ts)
+        predictor.predict(images, k_bad, ts)
     t_bad = ts.copy()
     t_bad[3, 0, 3] = np.inf
     with pytest.raises(CalibrationError, match='camera 3: invalid base_from_optical'):
-        mapper.predict(images, ks, t_bad)
+        predictor.predict(images, ks, t_bad)
     t_bad = ts.copy()
     t_bad[5, :3, :3] *= 2.0
     with pytest.raises(CalibrationError, match='camera 5: base_from_optical is not a rigid'):
-        mapper.predict(images, ks, t_bad)
+        predictor.predict(images, ks, t_bad)
     with pytest.raises(CalibrationError, match='5 intrinsics'):
-        mapper.predict(images, ks[:5], ts)
+        predictor.predict(images, ks[:5], ts)
 
 
-def test_output_options_validation(mapper, frame):
+def test_output_options_validation(predictor, frame):
     with pytest.raises(InputError, match='score_threshold'):
-        mapper.predict(*frame, score_threshold=1.5)
+        predictor.predict(*frame, score_threshold=1.5)
     with pytest.raises(InputError, match='max_elements'):
-        mapper.predict(*frame, max_elements=0)
+        predictor.predict(*frame, max_elements=0)
 
 
 def test_preprocess_resizes_pads_and_scales_intrinsics():
@@ -194,11 +194,11 @@ def test_layer_output_also_decodes():
 def test_seven_camera_rig_predicts():
     config = tiny_config(num_cameras=7)
     ks, ts = ring_rig(7)
-    mapper = Mapper.from_config(config, device='cpu')
-    elements = mapper.predict(random_images(7), ks, ts, max_elements=5)
+    predictor = MapPredictor.from_config(config, device='cpu')
+    elements = predictor.predict(random_images(7), ks, ts, max_elements=5)
     assert len(elements) == 5
     with pytest.raises(InputError, match='expects 7 cameras'):
-        mapper.predict(random_images(6), ks[:6], ts[:6])
+        predictor.predict(random_images(6), ks[:6], ts[:6])
 
 
 @pytest.mark.slow
@@ -208,7 +208,7 @@ def test_presets_predict_a_full_size_frame(name):
     from insmapper_ros.model.config import preset
 
     ks, ts = ring_rig(6, width=1600, height=900, focal=1266.0)
-    mapper = Mapper.from_config(preset(name), device='cpu')
-    elements = mapper.predict(random_images(6, width=1600, height=900), ks, ts)
+    predictor = MapPredictor.from_config(preset(name), device='cpu')
+    elements = predictor.predict(random_images(6, width=1600, height=900), ks, ts)
     assert len(elements) == 50
     assert all(e.points_m.shape == (20, 2) for e in elements)

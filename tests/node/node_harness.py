@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from insmapper_ros.map_element import MapElement
-from insmapper_ros.node.model_loader import LoadedMapper
+from insmapper_ros.node.model_loader import LoadedPredictor
 from insmapper_ros.node.node import InsMapperNode
 from msg_conversions.camera_info import intrinsics_to_camera_info_msg
 from msg_conversions.image import rgb_to_compressed_msg
@@ -33,7 +33,7 @@ T0 = 1_700_000_000_000_000_000
 PERIOD_NS = 100_000_000
 
 
-class FakeMapper:
+class FakePredictor:
     """Returns one divider whose second point encodes the call index; optional delay."""
 
     def __init__(self, delay_s: float = 0.0) -> None:
@@ -56,7 +56,7 @@ def _set_env() -> None:
 class Harness:
     """The node under test plus a peer node, spun by one executor on a thread."""
 
-    def __init__(self, mapper: FakeMapper, params: dict | None = None) -> None:
+    def __init__(self, predictor: FakePredictor, params: dict | None = None) -> None:
         _set_env()
         self.types = rclpy_types()
         self.context = rclpy.Context()
@@ -64,7 +64,7 @@ class Harness:
         overrides = [Parameter(k, value=v) for k, v in {
             'cameras': list(CAMS), 'diagnostics.period_s': 0.2, **(params or {})}.items()]
         self.node = InsMapperNode(
-            mapper_factory=lambda p: LoadedMapper(mapper, 'fake mapper', 'cpu', 0.0),
+            predictor_factory=lambda p: LoadedPredictor(predictor, 'fake predictor', 'cpu', 0.0),
             context=self.context, parameter_overrides=overrides)
         self.peer = Node('peer', context=self.context)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

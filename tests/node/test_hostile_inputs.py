@@ -297,7 +297,7 @@ def test_all_nan_checkpoint_is_refused_at_load(tmp_path):
     from insmapper_ros.model.config import load_config
     from insmapper_ros.model.insmapper import build_model
     from insmapper_ros.node.errors import NodeStartError
-    from insmapper_ros.node.model_loader import load_mapper
+    from insmapper_ros.node.model_loader import load_predictor
 
     torch.set_num_threads(1)
     model = build_model(load_config(str(TINY_MODEL)))
@@ -307,4 +307,4 @@ def test_all_nan_checkpoint_is_refused_at_load(tmp_path):
     path = tmp_path / 'nan.safetensors'
     save_checkpoint(model, path)
     with pytest.raises(NodeStartError, match=r'nan\.safetensors.*non-finite'):
-        load_mapper(str(path), 'small', 'cpu', 'fp32')
+        load_predictor(str(path), 'small', 'cpu', 'fp32')

@@ -1,5 +1,5 @@
 """Hostile input to InsMapperNode over DDS (issue 14 items 1, 2, 3, 7, 8), in one process with
-a fake mapper: each case checks the fault is counted under the camera's name and output resumes.
+a fake predictor: each case checks the fault is counted under the camera's name and output resumes.
 """
 
 import resource
@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
-from node_harness import CAMS, PERIOD_NS, T0, FakeMapper, Harness  # noqa: E402
+from node_harness import CAMS, PERIOD_NS, T0, FakePredictor, Harness  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import (  # noqa: E402
     QoSProfile,
@@ -34,7 +34,7 @@ GIB = 1 << 30
 def harness():
     # Reliable input (the harness publishes reliable), so exact fault counts cannot be thinned
     # by a lost sample; tests/node/test_node_faults.py covers the default sensor-data QoS.
-    h = Harness(FakeMapper(), params={'input.qos': 'reliable'})
+    h = Harness(FakePredictor(), params={'input.qos': 'reliable'})
     h.setup_calibration()
     yield h
     h.close()
@@ -141,7 +141,7 @@ def test_absurd_camera_info_is_refused_naming_the_camera(harness, k, value, frag
 
 
 def test_absurd_tf_static_translation_is_refused():
-    h = Harness(FakeMapper())
+    h = Harness(FakePredictor())
     try:
         for cam in CAMS:
             h.publish_info(cam)
@@ -170,13 +170,13 @@ def subscription_reliability(h, topic):
 
 def test_input_qos_default_sensor_data_and_reliable_option():
     topic = f'/cameras/{CAMS[0]}/image_rect/compressed'
-    h = Harness(FakeMapper())
+    h = Harness(FakePredictor())
     try:
         h.wait_for(lambda: subscription_reliability(h, topic), 'subscription info')
         assert subscription_reliability(h, topic) == [ReliabilityPolicy.BEST_EFFORT]
     finally:
         h.close()
-    h = Harness(FakeMapper(), params={'input.qos': 'reliable'})
+    h = Harness(FakePredictor(), params={'input.qos': 'reliable'})
     try:
         h.wait_for(lambda: subscription_reliability(h, topic), 'subscription info')
         assert subscription_reliability(h, topic) == [ReliabilityPolicy.RELIABLE]
@@ -218,7 +218,7 @@ def test_reliable_input_receives_every_large_raw_image():
     from msg_conversions.image import rgb_to_image_msg
 
     width, height, frames = 640, 544, 6
-    h = Harness(FakeMapper(), params={'image_transport': 'raw', 'input.qos': 'reliable'})
+    h = Harness(FakePredictor(), params={'image_transport': 'raw', 'input.qos': 'reliable'})
     try:
         h.publish_tf()
         for cam in CAMS:

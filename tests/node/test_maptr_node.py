@@ -1,6 +1,6 @@
 """The node with MapTR models: model.bev_frame, the can_bus inputs, 3 classes (issue 12).
 
-In-process tests use a recording MapTR-like mapper (fast); the slow end-to-end test runs an
+In-process tests use a recording MapTR-like predictor (fast); the slow end-to-end test runs an
 imported MapTR-nano checkpoint (the random-weights fixture of ../shared/fixtures/maptr_nano) in
 a node process over the sample bag, with the rig from /tf_static and from a calibration file.
 """
@@ -20,14 +20,14 @@ pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run 
 pytest.importorskip('nav_msgs.msg', reason='nav_msgs not built: run setup.sh')
 
 import rclpy  # noqa: E402
-from node_harness import CAMS, T0, FakeMapper, Harness  # noqa: E402
+from node_harness import CAMS, T0, FakePredictor, Harness  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from insmapper_ros.errors import ConfigError  # noqa: E402
 from insmapper_ros.model.bev_frame import default_base_from_bev, pose_transform  # noqa: E402
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from insmapper_ros.node.errors import NodeStartError  # noqa: E402
-from insmapper_ros.node.model_loader import LoadedMapper  # noqa: E402
+from insmapper_ros.node.model_loader import LoadedPredictor  # noqa: E402
 from insmapper_ros.node.node import InsMapperNode  # noqa: E402
 from insmapper_ros.node.params import NodeParams, bev_frame_pose  # noqa: E402
 from msg_conversions.time import make_header  # noqa: E402
@@ -41,8 +41,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 LIDAR = pose_transform(0.9, 0.1, 1.8, -88.0)
 
 
-class MaptrLikeMapper(FakeMapper):
-    """A FakeMapper with the MapTR mapper's attributes; records what each call received."""
+class MaptrLikePredictor(FakePredictor):
+    """A FakePredictor with the MapTR predictor's attributes; records what each call received."""
 
     def __init__(self, bev_frame='nuscenes_lidar', can_bus=True) -> None:
         super().__init__()
@@ -88,9 +88,9 @@ def test_bev_frame_parameter_is_validated_with_a_reason():
 
 
 def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
-    mapper = MaptrLikeMapper()
-    h = Harness(mapper, {'model.bev_frame': 'lidar_top', 'can_bus.odometry_topic': '/odom',
-                         'can_bus.imu_topic': '/imu', 'output.score_threshold': 0.0})
+    predictor = MaptrLikePredictor()
+    h = Harness(predictor, {'model.bev_frame': 'lidar_top', 'can_bus.odometry_topic': '/odom',
+                            'can_bus.imu_topic': '/imu', 'output.score_threshold': 0.0})
     try:
         odometry_pub = h.peer.create_publisher(h.types.msg('nav_msgs/msg/Odometry'), '/odom', 10)
         imu_pub = h.peer.create_publisher(h.types.msg('sensor_msgs/msg/Imu'), '/imu', 10)
@@ -99,7 +99,7 @@ def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
         h.publish_frame(0)
         h.wait_for(lambda: h.node.health().faults.get('fault/bev_frame/lidar_top', 0) >= 1,
                    'bev_frame fault', 60.0)
-        assert mapper.calls == 0
+        assert predictor.calls == 0
         h.wait_for(lambda: inference_values(h).get('can_bus') == 'zeros', 'can_bus zeros', 60.0)
         transforms = [matrix_to_transform_stamped(np.eye(4), 'base_link', f'{c}_optical', T0,
                                                   h.types) for c in CAMS]
@@ -115,7 +115,7 @@ def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
                    'odometry and imu', 60.0)
         h.publish_frame(10)
         h.wait_output(stamp, 60.0)
-        base_from_bev, bus = mapper.received[-1]
+        base_from_bev, bus = predictor.received[-1]
         np.testing.assert_allclose(base_from_bev, LIDAR, atol=1e-9)
         assert bus is not None and bus.shape == (18,)
         np.testing.assert_allclose(bus[3:7], [math.cos(0.25), 0, 0, math.sin(0.25)], atol=1e-6)
@@ -130,7 +130,7 @@ def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
         stamp = T0 + 16 * 100_000_000
         h.publish_frame(16)
         h.wait_output(stamp, 60.0)
-        assert not mapper.received[-1][1].any()
+        assert not predictor.received[-1][1].any()
         h.wait_for(lambda: inference_values(h).get('can_bus') == 'zeros', 'can_bus zeros',
                    60.0)
     finally:
@@ -138,16 +138,16 @@ def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
 
 
 def test_bev_frame_numbers_set_the_pose_and_models_without_can_bus_get_none():
-    mapper = MaptrLikeMapper(can_bus=False)
-    h = Harness(mapper, {'model.bev_frame': '0.9 0.1 1.8 -88',
-                         'can_bus.odometry_topic': '/odom'})
+    predictor = MaptrLikePredictor(can_bus=False)
+    h = Harness(predictor, {'model.bev_frame': '0.9 0.1 1.8 -88',
+                            'can_bus.odometry_topic': '/odom'})
     try:
-        np.testing.assert_array_equal(mapper.base_from_bev, LIDAR)
+        np.testing.assert_array_equal(predictor.base_from_bev, LIDAR)
         assert h.peer.count_publishers('/odom') == 0 and h.node.count_subscribers('/odom') == 0
         h.setup_calibration()
         stamp = h.publish_frame(1)
         h.wait_output(stamp, 60.0)
-        assert mapper.received[-1][1] is None
+        assert predictor.received[-1][1] is None
         h.wait_for(lambda: inference_values(h).get('bev_frame') == 'pose 0.9 0.1 1.8 -88',
                    'bev_frame on /diagnostics', 60.0)
         assert 'can_bus' not in inference_values(h)
@@ -158,11 +158,12 @@ def test_bev_frame_numbers_set_the_pose_and_models_without_can_bus_get_none():
 def test_a_base_link_model_refuses_another_bev_frame():
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=random.randint(1, 99))
-    mapper = MaptrLikeMapper(bev_frame='base_link')
+    predictor = MaptrLikePredictor(bev_frame='base_link')
     try:
         for value in ('lidar_top', '0 0 0 0'):
             with pytest.raises(NodeStartError, match='predicts in base_link'):
-                InsMapperNode(mapper_factory=lambda p: LoadedMapper(mapper, 'fake', 'cpu', 0.0),
+                InsMapperNode(predictor_factory=lambda p: LoadedPredictor(predictor, 'fake', 'cpu',
+                                                                          0.0),
                               context=context,
                               parameter_overrides=[Parameter('model.bev_frame', value=value)])
     finally:

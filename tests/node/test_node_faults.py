@@ -1,4 +1,4 @@
-"""InsMapperNode in one process over DDS with a fake mapper: outputs, faults, overload."""
+"""InsMapperNode in one process over DDS with a fake predictor: outputs, faults, overload."""
 
 import random
 import time
@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
-from node_harness import CAMS, PERIOD_NS, T0, FakeMapper, Harness  # noqa: E402
+from node_harness import CAMS, PERIOD_NS, T0, FakePredictor, Harness  # noqa: E402
 
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.image import encoded_to_compressed_msg, rgb_to_image_msg  # noqa: E402
@@ -25,7 +25,7 @@ OK, WARN = b'\x00', b'\x01'  # DiagnosticStatus levels as rclpy holds them
 
 @pytest.fixture
 def harness():
-    h = Harness(FakeMapper())
+    h = Harness(FakePredictor())
     h.setup_calibration()
     yield h
     h.close()
@@ -106,7 +106,7 @@ def test_missing_camera_info_then_recovers(harness):
 
 
 def test_missing_transform_then_recovers():
-    h = Harness(FakeMapper())
+    h = Harness(FakePredictor())
     try:
         h.publish_tf(cameras=('cam_front',))
         for cam in CAMS:
@@ -153,7 +153,7 @@ def test_nan_calibration_is_counted_and_output_resumes(harness):
 
 
 def test_raw_transport_wrong_encoding_then_bgr8():
-    h = Harness(FakeMapper(), params={'image_transport': 'raw'})
+    h = Harness(FakePredictor(), params={'image_transport': 'raw'})
     try:
         h.setup_calibration()
 
@@ -173,8 +173,8 @@ def test_raw_transport_wrong_encoding_then_bgr8():
 
 
 def test_overload_drops_are_counted_and_published_sets_are_newest():
-    mapper = FakeMapper(delay_s=0.3)
-    h = Harness(mapper)
+    predictor = FakePredictor(delay_s=0.3)
+    h = Harness(predictor)
     try:
         h.setup_calibration()
         stamps = []
@@ -213,7 +213,7 @@ def test_live_parameter_change_and_refusals(harness):
 
 
 def test_nan_transform_is_refused_counted_and_named():
-    h = Harness(FakeMapper())
+    h = Harness(FakePredictor())
     try:
         for cam in CAMS:
             h.publish_info(cam)
@@ -238,8 +238,8 @@ def test_calibration_from_file_without_tf(tmp_path):
     rig.write_text('frame_id: base_link\ncameras:\n'
                    '  cam_front:\n    translation: [1.0, 0.0, 1.5]\n'
                    '    rotation_wxyz: [0.5, -0.5, 0.5, -0.5]\n')
-    h = Harness(FakeMapper(), params={'calibration.source': 'file',
-                                      'calibration.file': str(rig)})
+    h = Harness(FakePredictor(), params={'calibration.source': 'file',
+                                         'calibration.file': str(rig)})
     try:
         assert h.peer.count_subscribers('/tf_static') == 0
         for cam in CAMS:
@@ -252,8 +252,8 @@ def test_calibration_from_file_without_tf(tmp_path):
         h.close()
     rig.write_text(rig.read_text() + '  cam_back:\n    translation: [-1.0, 0.0, 1.5]\n'
                    '    rotation_wxyz: [0.5, -0.5, -0.5, 0.5]\n')
-    h = Harness(FakeMapper(), params={'calibration.source': 'file',
-                                      'calibration.file': str(rig)})
+    h = Harness(FakePredictor(), params={'calibration.source': 'file',
+                                         'calibration.file': str(rig)})
     try:
         for cam in CAMS:
             h.publish_info(cam)
@@ -264,7 +264,7 @@ def test_calibration_from_file_without_tf(tmp_path):
 
 
 def test_clock_jumping_back_restarts_synchronisation():
-    h = Harness(FakeMapper(), params={'use_sim_time': True})
+    h = Harness(FakePredictor(), params={'use_sim_time': True})
     try:
         clock_type = h.types.msg('rosgraph_msgs/msg/Clock')
         clock_pub = h.peer.create_publisher(clock_type, '/clock', 10)
@@ -290,13 +290,13 @@ def test_clock_jumping_back_restarts_synchronisation():
 
 def test_parameter_types_are_checked_by_the_validator():
     import rclpy
-    from node_harness import LoadedMapper
+    from node_harness import LoadedPredictor
     from rclpy.parameter import Parameter
 
     from insmapper_ros.node.errors import NodeStartError
     from insmapper_ros.node.node import InsMapperNode
 
-    h = Harness(FakeMapper(), params={'output.score_threshold': 0, 'diagnostics.period_s': 1})
+    h = Harness(FakePredictor(), params={'output.score_threshold': 0, 'diagnostics.period_s': 1})
     try:
         assert h.node._params.output_score_threshold == 0.0
         refused = h.node.set_parameters([Parameter('output.max_elements', value='ten')])[0]
@@ -307,7 +307,8 @@ def test_parameter_types_are_checked_by_the_validator():
     rclpy.init(context=context, domain_id=random.randint(1, 99))
     try:
         with pytest.raises(NodeStartError, match='output.max_elements'):
-            InsMapperNode(mapper_factory=lambda p: LoadedMapper(FakeMapper(), 'f', 'cpu', 0.0),
+            InsMapperNode(predictor_factory=lambda p: LoadedPredictor(FakePredictor(), 'f', 'cpu',
+                                                                      0.0),
                           context=context,
                           parameter_overrides=[Parameter('output.max_elements', value='ten')])
     finally:
