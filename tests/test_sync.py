@@ -41,6 +41,11 @@ def make_sync(cameras=NUSCENES_CAMERAS, slop_s=0.06, queue_size=4):
     return Synchronizer(SyncConfig(cameras=tuple(cameras), slop_s=slop_s, queue_size=queue_size))
 
 
+def span_ns(synced):
+    """Newest minus oldest stamp of a set in ns."""
+    return max(synced.stamps_ns) - min(synced.stamps_ns)
+
+
 def assert_one_frame_per_set(sets):
     for s in sets:
         frames = {(st - T0) // PERIOD_NS for st in s.stamps_ns}
@@ -56,7 +61,7 @@ def test_exact_stamps_one_set_per_frame():
     for s in sets:
         assert s.cameras == cams
         assert [m[0] for m in s.messages] == list(cams)
-        assert s.span_ns == 0
+        assert span_ns(s) == 0
     assert sync.sets_emitted == 5
     assert sync.pop_failures() == []
 
@@ -83,7 +88,7 @@ def test_nuscenes_offsets_give_correct_sets_and_reference_stamp():
     for k, s in enumerate(sets):
         # The set stamp is the reference camera's (cam_front, +15 ms).
         assert s.stamp_ns == T0 + k * PERIOD_NS + 15 * MS
-        assert s.span_ns == 42 * MS
+        assert span_ns(s) == 42 * MS
 
 
 def test_jittered_stamps_no_mixed_sets():
@@ -93,7 +98,7 @@ def test_jittered_stamps_no_mixed_sets():
     sets = feed(sync, msgs)
     assert len(sets) == 40
     assert_one_frame_per_set(sets)
-    assert all(s.span_ns <= 60 * MS for s in sets)
+    assert all(span_ns(s) <= 60 * MS for s in sets)
 
 
 def test_slop_too_small_for_the_firing_sequence_emits_nothing_and_names_cameras():

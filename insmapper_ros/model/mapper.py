@@ -72,11 +72,6 @@ class Timing:
     model_ms: float
     decode_ms: float
 
-    @property
-    def total_ms(self) -> float:
-        """Sum of the stages."""
-        return self.preprocess_ms + self.model_ms + self.decode_ms
-
 
 def resolve_device(device: str) -> torch.device:
     """``auto`` / ``cpu`` / ``cuda`` (or ``cuda:<i>``) -> a torch device.

@@ -177,5 +177,12 @@ def entries_to_msg(entries: list[DiagnosticEntry], types: Any, stamp_ns: int,
 
 
 def values_of(status: Any) -> dict[str, str]:
-    """``DiagnosticStatus.values`` as a dict (for readers of /diagnostics)."""
+    """``DiagnosticStatus.values`` as a dict, for readers of /diagnostics (the replay tool).
+
+    Args:
+        status: a ``diagnostic_msgs/msg/DiagnosticStatus`` (either backend).
+
+    Returns:
+        key -> value of its ``values``.
+    """
     return {kv.key: kv.value for kv in status.values}

@@ -45,6 +45,7 @@ from tqdm import tqdm
 from insmapper_ros import topics as names
 from insmapper_ros.bags import bag_topics, iter_serialized
 from insmapper_ros.errors import DataError, InsMapperError
+from insmapper_ros.node.diagnostics import values_of
 from insmapper_ros.node.record import DEFAULT_NODE, Recorder, output_topics
 from insmapper_ros.node.replay_peer import (
     PEER_CHECK_PERIOD_S,
@@ -199,13 +200,13 @@ class Player(Node):
                 continue
             if status.name.endswith('synchronisation'):
                 self.node_sync_message = status.message
-            for kv in status.values:
-                if kv.key == 'sets_dropped':
-                    self.last_dropped = kv.value
-                elif kv.key == 'sets_skipped' and kv.value.isdigit():
-                    with self._cond:
-                        self.node_skipped = int(kv.value)
-                        self._cond.notify_all()
+            values = values_of(status)
+            if 'sets_dropped' in values:
+                self.last_dropped = values['sets_dropped']
+            if values.get('sets_skipped', '').isdigit():
+                with self._cond:
+                    self.node_skipped = int(values['sets_skipped'])
+                    self._cond.notify_all()
 
     def wait_output(self, stamp_ns: int, timeout_s: float,
                     check_peer: Callable[[], None]) -> str:

@@ -127,11 +127,6 @@ class FrameAssembler:
             self._intrinsics[camera] = value
         return value if isinstance(value, str) else None
 
-    def has_camera_info(self, camera: str) -> bool:
-        """True once a valid CameraInfo was received for ``camera``."""
-        with self._lock:
-            return isinstance(self._intrinsics.get(camera), Intrinsics)
-
     def assemble(self, synced: SyncedSet) -> FrameInputs:
         """Check, then decode, every camera of ``synced``.
 

@@ -122,11 +122,6 @@ class SyncedSet:
     receipts_ns: tuple[int, ...]
 
     @property
-    def span_ns(self) -> int:
-        """Newest minus oldest stamp of the set in ns."""
-        return max(self.stamps_ns) - min(self.stamps_ns)
-
-    @property
     def last_receipt_ns(self) -> int:
         """Receipt time of the set's last message: when the set became complete."""
         return max(self.receipts_ns)

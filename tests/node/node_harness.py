@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.node.model_loader import LoadedPredictor
 from insmapper_ros.node.node import InsMapperNode
-from msg_conversions.camera_info import intrinsics_to_camera_info_msg
+from msg_conversions.camera_info import Intrinsics, intrinsics_to_camera_info_msg
 from msg_conversions.image import rgb_to_compressed_msg
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.transform import matrix_to_transform_stamped, transforms_to_tf_message
@@ -138,12 +138,15 @@ class Harness:
                 self.image_pubs[cam].publish(msg)
         return stamp
 
+    def has_camera_info(self, camera: str) -> bool:
+        """True once the node holds a valid CameraInfo for ``camera`` (its assembler's state)."""
+        return isinstance(self.node._assembler._intrinsics.get(camera), Intrinsics)
+
     def setup_calibration(self) -> None:
         self.publish_tf()
         for cam in CAMS:
             self.publish_info(cam)
-        self.wait_for(lambda: all(self.node._assembler.has_camera_info(c) for c in CAMS),
-                      'camera_info')
+        self.wait_for(lambda: all(self.has_camera_info(c) for c in CAMS), 'camera_info')
 
     def output_stamps(self) -> list[int]:
         with self.lock:

@@ -106,7 +106,10 @@ def test_missing_and_invalid_camera_info(types):
     info.k = np.full(9, np.nan)
     reason = asm.set_camera_info('cam_front', info)
     assert reason is not None and 'finite' in reason
-    assert not asm.has_camera_info('cam_front')
+    with pytest.raises(FrameFaults) as err:  # the invalid one is kept, and named, not ignored
+        asm.assemble(synced([image(types, 0)[1], image(types, 1)[1]]))
+    assert kinds(err) == [('cam_front', 'camera_info'), ('cam_back', 'camera_info')]
+    assert err.value.faults[0].message == reason
 
 
 def test_missing_transform_and_nan_extrinsics(types):

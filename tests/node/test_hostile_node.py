@@ -85,7 +85,7 @@ def test_camera_info_claiming_a_bomb_size_is_refused(harness):
                    k=np.array([[20000.0, 0, 15000], [0, 20000.0, 15000], [0, 0, 1]]))
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 1, 'camera_info fault')
     h.publish_info('cam_back')
-    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_back'), 'good info')
+    h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
     h.wait_output(h.publish_frame(0))
 
 
@@ -129,14 +129,14 @@ def test_absurd_camera_info_is_refused_naming_the_camera(harness, k, value, frag
     h = harness
     h.publish_info('cam_back', k=k)
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 1, f'{value} refused')
-    assert not h.node._assembler.has_camera_info('cam_back')
+    assert not h.has_camera_info('cam_back')
     h.publish_frame(0)
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 2, 'set skipped')
     reason = h.node._assembler._intrinsics['cam_back']
     assert fragment in reason
     assert fault_count(h, 'fault/inference') == 0  # refused before the model, never "camera 1"
     h.publish_info('cam_back')
-    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_back'), 'good info')
+    h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
     h.wait_output(h.publish_frame(1))
 
 
@@ -152,7 +152,7 @@ def test_absurd_tf_static_translation_is_refused():
         h.tf_pub.publish(transforms_to_tf_message([stamped], h.types))
         h.wait_for(lambda: fault_count(h, 'fault/tf_static') == 1, 'tf_static fault')
         assert 'cam_back_optical' not in h.node._tf.frames
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
         h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
@@ -223,7 +223,7 @@ def test_reliable_input_receives_every_large_raw_image():
         h.publish_tf()
         for cam in CAMS:
             h.publish_info(cam, width=width, height=height)
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         rgb = np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
         stamps = []
         for k in range(frames):  # published back to back, without waiting for outputs

@@ -101,7 +101,7 @@ def test_missing_camera_info_then_recovers(harness):
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') >= 2, 'set skipped')
     assert h.output_stamps() == []
     h.publish_info('cam_back')
-    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_back'), 'good info')
+    h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
     assert_resumes(h, 1)
 
 
@@ -111,7 +111,7 @@ def test_missing_transform_then_recovers():
         h.publish_tf(cameras=('cam_front',))
         for cam in CAMS:
             h.publish_info(cam)
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
         h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
@@ -148,7 +148,7 @@ def test_nan_calibration_is_counted_and_output_resumes(harness):
     h.publish_info('cam_front', k=np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, np.inf]]))
     h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_front') == 1, 'nan info')
     h.publish_info('cam_front')
-    h.wait_for(lambda: h.node._assembler.has_camera_info('cam_front'), 'good info')
+    h.wait_for(lambda: h.has_camera_info('cam_front'), 'good info')
     assert_resumes(h, 0)
 
 
@@ -223,7 +223,7 @@ def test_nan_transform_is_refused_counted_and_named():
         stamped.transform.translation.x = float('nan')
         h.tf_pub.publish(transforms_to_tf_message([stamped], h.types))
         h.wait_for(lambda: fault_count(h, 'fault/tf_static') == 1, 'tf_static fault')
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
         h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
@@ -244,7 +244,7 @@ def test_calibration_from_file_without_tf(tmp_path):
         assert h.peer.count_subscribers('/tf_static') == 0
         for cam in CAMS:
             h.publish_info(cam)
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
         h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'cam_back not in file')
         assert fault_count(h, 'fault/transform/cam_front') == 0
@@ -257,7 +257,7 @@ def test_calibration_from_file_without_tf(tmp_path):
     try:
         for cam in CAMS:
             h.publish_info(cam)
-        h.wait_for(lambda: all(h.node._assembler.has_camera_info(c) for c in CAMS), 'info')
+        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         assert_resumes(h, 0)
     finally:
         h.close()
