@@ -58,8 +58,12 @@ class SameConv2d(nn.Conv2d):
                         - size, 0)
             pads.append((total // 2, total - total // 2))
         (top, bottom), (left, right) = pads
-        if top or bottom or left or right:
-            x = F.pad(x, (left, right, top, bottom))
+        if top == bottom and left == right:
+            # symmetric (every stride-1 convolution): the convolution pads without a copy of
+            # the input, 2-3x faster on CPU for the depthwise ones (docs/model.md "Fast path")
+            return F.conv2d(x, self.weight, self.bias, self.stride, (top, left), self.dilation,
+                            self.groups)
+        x = F.pad(x, (left, right, top, bottom))
         return F.conv2d(x, self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
 
 
@@ -83,8 +87,9 @@ class MBConvBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C_in, H, W) -> (B, C_out, H / stride, W / stride)."""
-        out = F.relu6(self._bn0(self._expand_conv(x))) if self.expand else x
-        out = F.relu6(self._bn1(self._depthwise_conv(out)))
+        # in place: a fresh output tensor per activation costs more than the clamp in fp32
+        out = F.relu6(self._bn0(self._expand_conv(x)), inplace=True) if self.expand else x
+        out = F.relu6(self._bn1(self._depthwise_conv(out)), inplace=True)
         out = self._bn2(self._project_conv(out))
         return out + x if self.skip else out
 
@@ -135,7 +140,7 @@ class EfficientNetLite0(FreezableBackbone):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) images normalised as ``(x - 127) / 128`` -> (B, C, H / s, W / s)."""
-        x = F.relu6(self._bn0(self._conv_stem(images)))
+        x = F.relu6(self._bn0(self._conv_stem(images)), inplace=True)
         for block in self._blocks:
             x = block(x)
         return x

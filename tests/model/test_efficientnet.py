@@ -49,20 +49,24 @@ def test_weights_with_a_missing_or_misshaped_key_are_refused_by_name(imagenet):
 
 
 @pytest.mark.parametrize('size', [11, 12, 13, 176])
-def test_same_padding_matches_tensorflow(size):
+@pytest.mark.parametrize(('kernel', 'stride', 'groups'), [(5, 2, 1), (3, 1, 2), (5, 1, 2)])
+def test_same_padding_matches_tensorflow(size, kernel, stride, groups):
+    # stride 1 (symmetric padding, passed to the convolution) and stride 2 (the odd pixel at
+    # the bottom / right for even totals: an explicit pad) against TensorFlow's rule
     torch.manual_seed(0)
-    conv = SameConv2d(2, 3, 5, 2)
+    conv = SameConv2d(2, 4, kernel, stride, groups=groups)
     x = torch.randn(1, 2, size, size + 3)
     out = conv(x)
-    expected_rows = math.ceil(size / 2)
-    assert out.shape[-2:] == (expected_rows, math.ceil((size + 3) / 2))
+    expected_rows = math.ceil(size / stride)
+    assert out.shape[-2:] == (expected_rows, math.ceil((size + 3) / stride))
     # TensorFlow pads total = (out - 1) * s + k - in, the odd pixel at the bottom/right.
     pads = []
     for n in (size, size + 3):
-        total = max((math.ceil(n / 2) - 1) * 2 + 5 - n, 0)
+        total = max((math.ceil(n / stride) - 1) * stride + kernel - n, 0)
         pads.append((total // 2, total - total // 2))
-    manual = F.conv2d(F.pad(x, (*pads[1], *pads[0])), conv.weight, conv.bias, 2)
-    assert torch.allclose(out, manual)
+    manual = F.conv2d(F.pad(x, (*pads[1], *pads[0])), conv.weight, conv.bias, stride,
+                      groups=groups)
+    assert torch.allclose(out, manual, atol=1e-6)
 
 
 def test_frozen_stages_and_batch_statistics():
