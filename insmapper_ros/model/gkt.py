@@ -37,16 +37,24 @@ tap indices and the head mask: :class:`GatherPlan`) is the same for every frame 
 calibration is unchanged. With :attr:`GKTViewTransformer.rig_cache` on (the inference
 :class:`~insmapper_ros.model.mapper.MapPredictor` turns it on; training never does) the last rig's
 values are kept, keyed on the projection tensor's values, image size and feature-map size.
+
+Two kernels sum the taps: the per-camera loop (:func:`gkt_gather`, 15 gathers per camera),
+used whenever autograd records or the model is traced for ONNX export, and, at inference, one
+``embedding_bag`` over :attr:`GatherPlan.bags` (every camera's taps of a cell and head in one
+bag, built once per plan, so once per rig with the cache), summed in float32 also under
+autocast. Tests check that both give the same output.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
-from insmapper_ros.model.deformable_attention import DeformableAttention
+from insmapper_ros.model.deformable_attention import DeformableAttention, needs_reference_kernel
 from insmapper_ros.model.heads import full_precision
 from insmapper_ros.model.maptr_encoder import CanBusMLP, TemporalSelfAttention
 
@@ -123,10 +131,52 @@ class GatherPlan:
     Attributes:
         taps: ``taps[b][n]``, the :class:`CameraTaps` of sample b, camera n (None: sees nothing).
         hits: (B, L) float32 number of cameras that see each BEV cell.
+        feature_cells: h * w of the feature map the tap indices address.
+        heads: M.
+        kernel: T, taps per head.
     """
 
     taps: tuple[tuple[CameraTaps | None, ...], ...]
     hits: torch.Tensor
+    feature_cells: int
+    heads: int
+    kernel: int
+
+    @cached_property
+    def bags(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every tap of every camera as ``embedding_bag`` bags, one per (sample, cell, head).
+
+        A cell's bag holds the T taps of each of the (at most C) cameras that see it, in
+        camera order, padded to C cameras with weight 0. Computed once per plan (the rig cache
+        keeps the plan while the calibration is unchanged).
+
+        Returns:
+            rows (B * L * M, C * T) long rows of the value table flattened as
+            (B * N * h * w * M, D), and keep (B, L, M, C, T) float32: the head mask (ours) or 1
+            (MapTR's) for real taps, 0 for padding.
+        """
+        batch, queries = self.hits.shape
+        cams = len(self.taps[0])
+        slots = max(int(self.hits.max().item()), 1)
+        device = self.hits.device
+        shape = (batch, queries, slots, self.heads, self.kernel)
+        rows = torch.zeros(shape, dtype=torch.long, device=device)
+        keep = torch.zeros(shape, dtype=torch.float32, device=device)
+        head_ids = torch.arange(self.heads, device=device)[None, :, None]  # (1, M, 1)
+        for b, per_camera in enumerate(self.taps):
+            used = torch.zeros(queries, dtype=torch.long, device=device)  # slots taken per cell
+            for n, taps in enumerate(per_camera):
+                if taps is None:
+                    continue
+                slot = used[taps.rows]
+                # table row of (b, n, feature cell, head): ((b N + n) h w + cell) M + m
+                rows[b, taps.rows, slot] = ((b * cams + n) * self.feature_cells
+                                            + taps.index) * self.heads + head_ids
+                keep[b, taps.rows, slot] = 1.0 if taps.head_mask is None else taps.head_mask
+                used[taps.rows] += 1
+        # (B, L, C, M, T) -> (B, L, M, C, T): one bag per (sample, cell, head)
+        rows = rows.transpose(2, 3).reshape(batch * queries * self.heads, slots * self.kernel)
+        return rows, keep.transpose(2, 3).contiguous()
 
 
 class GeometryKernelAttention(nn.Module):
@@ -199,7 +249,8 @@ class GeometryKernelAttention(nn.Module):
                 per_camera.append(CameraTaps(rows, row * w + col, head_mask))
                 hits[b, rows] += 1.0
             taps.append(tuple(per_camera))
-        return GatherPlan(tuple(taps), hits)
+        return GatherPlan(tuple(taps), hits, h * w, self.num_heads,
+                          self.kernel_offsets.shape[0])
 
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, features: torch.Tensor,
                 uv_cells: torch.Tensor, valid: torch.Tensor,
@@ -229,7 +280,31 @@ class GeometryKernelAttention(nn.Module):
         # (B, N, d, h, w) -> (B, N, h*w, M, D)
         value = self.value_proj(features.flatten(3).transpose(2, 3))
         value = value.view(batch, cams, h * w, heads, dims // heads)
-        out = query.new_zeros(batch, queries, heads, dims // heads)
+        if needs_reference_kernel(value, weights):
+            out = self._gather_per_camera(value, weights, plan, query.dtype)
+        else:
+            out = self._gather_bags(value, weights, plan, query.dtype)
+        hits = plan.hits.to(out.dtype)
+        out = out / hits.clamp(min=1.0)[..., None]
+        return query + self.dropout(self.output_proj(out))
+
+    @staticmethod
+    def _gather_per_camera(value: torch.Tensor, weights: torch.Tensor, plan: GatherPlan,
+                           dtype: torch.dtype) -> torch.Tensor:
+        """The reference kernel: :func:`gkt_gather` per camera, summed into the seen cells.
+
+        Args:
+            value: (B, N, h*w, M, D) per-head camera features.
+            weights: (B, L, M, T) softmax tap weights.
+            plan: the :class:`GatherPlan`.
+            dtype: of the result (the query's), also the dtype the sum runs in.
+
+        Returns:
+            (B, L, M * D): the sum over the cameras that see each cell.
+        """
+        batch, cams, _, heads, head_dims = value.shape
+        out = torch.zeros(batch, weights.shape[1], heads, head_dims, dtype=dtype,
+                          device=value.device)
         for b in range(batch):
             for n in range(cams):
                 taps = plan.taps[b][n]
@@ -239,9 +314,28 @@ class GeometryKernelAttention(nn.Module):
                 if taps.head_mask is not None:  # ours: invalid heads contribute zero
                     tap_weights = tap_weights * taps.head_mask.to(weights.dtype)
                 out[b, taps.rows] += gkt_gather(value[b, n], taps.index, tap_weights)
-        hits = plan.hits.to(out.dtype)
-        out = out.flatten(2) / hits.clamp(min=1.0)[..., None]
-        return query + self.dropout(self.output_proj(out))
+        return out.flatten(2)
+
+    @staticmethod
+    def _gather_bags(value: torch.Tensor, weights: torch.Tensor, plan: GatherPlan,
+                     dtype: torch.dtype) -> torch.Tensor:
+        """The inference kernel: :attr:`GatherPlan.bags` as one ``embedding_bag``, in float32.
+
+        Same arguments and result as :meth:`_gather_per_camera`, but summed in float32 also
+        under autocast (then cast to ``dtype``): one fused gather instead of the per-camera
+        loop's 15 gathers, multiplies and adds per camera.
+        """
+        batch, _, _, heads, head_dims = value.shape
+        queries = weights.shape[1]
+        rows, keep = plan.bags
+        compute = torch.promote_types(value.dtype, torch.float32)  # bf16 / fp16 -> float32
+        with full_precision(value):
+            # (B, L, M, 1, T) * (B, L, M, C, T) -> (B*L*M, C*T) per-tap weights
+            tap_weights = (weights.to(compute)[:, :, :, None, :] * keep).view(rows.shape)
+            table = value.to(compute).reshape(-1, head_dims)  # (B*N*h*w*M, D)
+            out = F.embedding_bag(rows, table, per_sample_weights=tap_weights, mode='sum')
+        # (B*L*M, D) -> (B, L, M*D)
+        return out.view(batch, queries, heads * head_dims).to(dtype)
 
 
 class GKTEncoderLayer(nn.Module):

@@ -1,7 +1,13 @@
 import numpy as np
+import pytest
 import torch
 
-from insmapper_ros.model.deformable_attention import DeformableAttention, deformable_sample
+from insmapper_ros.model.deformable_attention import (
+    DeformableAttention,
+    deformable_sample,
+    deformable_sample_gather,
+    deformable_sample_grid,
+)
 from insmapper_ros.model.gkt import GeometryKernelAttention, gkt_gather, project_points
 
 
@@ -21,7 +27,8 @@ def _bilinear(value_map: np.ndarray, x_norm: float, y_norm: float) -> np.ndarray
     return out
 
 
-def test_deformable_sample_equals_explicit_bilinear_loop():
+@pytest.mark.parametrize('kernel', [deformable_sample_grid, deformable_sample_gather])
+def test_deformable_sample_equals_explicit_bilinear_loop(kernel):
     gen = torch.Generator().manual_seed(0)
     batch, height, width, heads, dims, queries, points = 2, 5, 7, 3, 4, 6, 4
     value = torch.randn(batch, height * width, heads, dims, generator=gen, dtype=torch.float64)
@@ -29,7 +36,7 @@ def test_deformable_sample_equals_explicit_bilinear_loop():
     locations = torch.rand(batch, queries, heads, points, 2, generator=gen,
                            dtype=torch.float64) * 1.4 - 0.2
     weights = torch.rand(batch, queries, heads, points, generator=gen, dtype=torch.float64)
-    got = deformable_sample(value, (height, width), locations, weights).numpy()
+    got = kernel(value, (height, width), locations, weights).numpy()
     assert got.shape == (batch, queries, heads * dims)
     value_np = value.numpy().reshape(batch, height, width, heads, dims)
     for b in range(batch):
@@ -41,6 +48,50 @@ def test_deformable_sample_equals_explicit_bilinear_loop():
                     for s in range(points))
                 np.testing.assert_allclose(got[b, q, m * dims:(m + 1) * dims], expected,
                                            rtol=1e-10, atol=1e-12)
+
+
+def _sample_inputs(dtype: torch.dtype = torch.float32) -> tuple:
+    gen = torch.Generator().manual_seed(2)
+    value = torch.randn(1, 40 * 80, 4, 32, generator=gen).to(dtype)
+    locations = torch.rand(1, 300, 4, 4, 2, generator=gen) * 1.2 - 0.1
+    weights = torch.rand(1, 300, 4, 4, generator=gen).softmax(-1).to(dtype)
+    return value, (40, 80), locations, weights
+
+
+def test_gather_kernel_runs_in_float32_under_bf16_autocast():
+    # bf16 value / weights in, float32 sums inside, bf16 out: as close to the float32
+    # reference as the bf16 rounding of the inputs and of the result allows (sums of at most
+    # 16 corner values of |v| < 5: a bf16 rounding is <= 2^-8 relative)
+    value, shape, locations, weights = _sample_inputs()
+    reference = deformable_sample_grid(value, shape, locations, weights)
+    with torch.inference_mode(), torch.autocast('cpu', dtype=torch.bfloat16):
+        got = deformable_sample_gather(value.bfloat16(), shape, locations, weights.bfloat16())
+    assert got.dtype == torch.bfloat16 and got.shape == reference.shape
+    torch.testing.assert_close(got.float(), reference, atol=0.05, rtol=0.02)
+
+
+def test_dispatch_uses_the_reference_kernel_where_gradients_or_a_trace_need_it():
+    value, shape, locations, weights = _sample_inputs()
+    value.requires_grad_(True)
+    out = deformable_sample(value, shape, locations, weights)
+    assert out.grad_fn is not None and 'GridSampler' in _backward_names(out)
+    with torch.no_grad():
+        fast = deformable_sample(value, shape, locations, weights)
+    torch.testing.assert_close(fast, out.detach(), atol=1e-5, rtol=1e-5)
+    # a trace (the ONNX exporter's) records grid_sample, which ONNX has, not embedding_bag
+    traced = torch.jit.trace(lambda v, loc, w: deformable_sample(v, shape, loc, w),
+                             (value.detach(), locations, weights))
+    assert 'grid_sampler' in str(traced.graph) and 'embedding_bag' not in str(traced.graph)
+
+
+def _backward_names(out: torch.Tensor) -> str:
+    names, todo = [], [out.grad_fn]
+    while todo:
+        fn = todo.pop()
+        if fn is not None:
+            names.append(type(fn).__name__)
+            todo.extend(next_fn for next_fn, _ in fn.next_functions)
+    return ' '.join(names)
 
 
 def test_deformable_attention_module_shapes_and_residual():
@@ -149,3 +200,28 @@ def test_gkt_feature_cell_uses_the_backbone_stride():
     vt(torch.randn(1, 1, 8, 6, 10), proj, (176, 320))
     cells = torch.floor(captured['uv_cells'][0, 0, 0, 0])
     torch.testing.assert_close(cells, torch.tensor([3.0, 4.0]))
+
+
+@pytest.mark.parametrize('sampling', ['insmapper', 'maptr'])
+def test_gkt_bag_kernel_equals_the_per_camera_loop(sampling):
+    # with autograd recording the per-camera loop runs, without it the embedding_bag kernel
+    torch.manual_seed(0)
+    attn = GeometryKernelAttention(16, 4, (3, 5), dropout=0.0, sampling=sampling).eval()
+    torch.nn.init.normal_(attn.attention_weights.weight, std=0.5)
+    batch, cams, queries, h, w = 2, 3, 40, 5, 7
+    query, pos = torch.randn(batch, queries, 16), torch.randn(batch, queries, 16)
+    features = torch.randn(batch, cams, 16, h, w)
+    # cells off the map's edge (clamped taps), heads partly invalid
+    uv_cells = torch.rand(batch, cams, queries, 4, 2) * torch.tensor([w + 2.0, h + 2.0]) - 1.0
+    valid = torch.rand(batch, cams, queries, 4) < 0.2
+    reference = attn(query, pos, features, uv_cells, valid)
+    assert reference.requires_grad
+    with torch.no_grad():
+        plan = attn.gather_plan(uv_cells, valid, (h, w))
+        fast = attn(query, pos, features, uv_cells, valid, plan)
+    assert {0.0, 1.0, 2.0, 3.0} <= set(plan.hits.unique().tolist())  # 0 to 3 cameras per cell
+    assert 'bags' in vars(plan) and plan.bags is plan.bags  # built by the kernel, once per plan
+    torch.testing.assert_close(fast, reference.detach(), atol=1e-5, rtol=1e-5)
+    with torch.inference_mode(), torch.autocast('cpu', dtype=torch.bfloat16):
+        low = attn(query, pos, features, uv_cells, valid, plan)
+    torch.testing.assert_close(low.float(), reference.detach(), atol=0.1, rtol=0.05)
