@@ -6,6 +6,12 @@ Readers return (H, W, 3) ``uint8`` RGB. The message buffer is viewed, not copied
 A compressed image's size is read from its header (:func:`encoded_image_size`: the JPEG frame
 header, the PNG ``IHDR`` chunk) before decoding, so a small file claiming a huge size (a
 "JPEG bomb": 42 kB saying 30000 x 30000 would take 2.7 GB) is refused without allocating it.
+
+Reduced decoding: given a ``min_size`` (e.g. the network input), a JPEG is decoded at 1/2, 1/4
+or 1/8 of its size (libjpeg's DCT scaling, ``cv2.IMREAD_REDUCED_COLOR_*``) when the result still
+covers ``min_size``: about 2x faster for a 1600x900 frame at 1/2, and closer to an area-averaged
+downscale than full decode + bilinear resize (``benchmarks/image_decode.py``). The caller scales
+the intrinsics by the decoded / full size ratio (:func:`reduced_size`).
 """
 
 from __future__ import annotations
@@ -36,6 +42,9 @@ PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 # Markers without a length field: TEM and RST0-7 (T.81 table B.1).
 JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])
+# JPEG decode reduction factor -> OpenCV flag (libjpeg scales by 1/2, 1/4, 1/8 while decoding)
+JPEG_REDUCTIONS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
+                   4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
 def _buffer(data: Any) -> np.ndarray:
@@ -138,18 +147,56 @@ def image_msg_size(msg: Any) -> tuple[int, int]:
     raise ConversionError(f'not an image message: {type(msg).__name__}')
 
 
-def compressed_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+def reduced_size(width: int, height: int, factor: int) -> tuple[int, int]:
+    """(width, height) of an image decoded at 1 / ``factor``: libjpeg rounds up.
+
+    Raises:
+        ConversionError: for a factor not in :data:`JPEG_REDUCTIONS`.
+    """
+    if factor not in JPEG_REDUCTIONS:
+        raise ConversionError(f'JPEG decode reduction {factor!r} is not one of '
+                              f'{sorted(JPEG_REDUCTIONS)}')
+    return -(-width // factor), -(-height // factor)
+
+
+def jpeg_reduction(width: int, height: int, min_size: tuple[int, int] | None) -> int:
+    """The largest factor of :data:`JPEG_REDUCTIONS` whose reduced size covers ``min_size``.
+
+    Args:
+        width: the full image width.
+        height: the full image height.
+        min_size: (width, height) the decoded image must keep at least, or None (factor 1).
+
+    Returns:
+        1, 2, 4 or 8; 1 when even 1/2 would be smaller than ``min_size`` in either dimension.
+    """
+    if min_size is None:
+        return 1
+    min_width, min_height = min_size
+    fitting = [1]
+    for factor in JPEG_REDUCTIONS:
+        reduced_width, reduced_height = reduced_size(width, height, factor)
+        if reduced_width >= min_width and reduced_height >= min_height:
+            fitting.append(factor)
+    return max(fitting)
+
+
+def compressed_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS,
+                      min_size: tuple[int, int] | None = None) -> np.ndarray:
     """``sensor_msgs/CompressedImage`` (JPEG or PNG) -> (H, W, 3) uint8 RGB.
 
     Args:
         msg: the message.
         max_pixels: refuse (without decoding) an image whose header gives more pixels.
+        min_size: (width, height): decode a JPEG at the largest reduction
+            (:func:`jpeg_reduction`) that keeps at least this size; the result is then
+            :func:`reduced_size` of the header's size. None (and any PNG) decodes at full size.
 
     Raises:
         ConversionError: for another format, empty or corrupt data, or a header size over
             ``max_pixels``.
     """
-    compressed_format(msg.format)
+    fmt = compressed_format(msg.format)
     buf = _buffer(msg.data)
     if buf.size == 0:
         raise ConversionError('CompressedImage has empty data')
@@ -162,9 +209,10 @@ def compressed_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndar
         raise ConversionError(f'CompressedImage header says {width}x{height} '
                               f'({width * height} pixels, over the limit of {max_pixels}); '
                               'not decoded')
+    factor = jpeg_reduction(width, height, min_size) if fmt == 'jpeg' else 1
     # Camera images are in sensor orientation; ignoring Exif orientation also keeps the decoded
-    # size equal to the header's.
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    # size equal to the header's (or its reduced size).
+    bgr = cv2.imdecode(buf, JPEG_REDUCTIONS[factor] | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None:
         raise ConversionError(
             f'CompressedImage ({msg.format!r}, {buf.size} bytes) could not be decoded')
@@ -198,13 +246,16 @@ def raw_to_rgb(msg: Any) -> np.ndarray:
     return cv2.cvtColor(view if channels > 1 else view[..., 0], code)
 
 
-def image_msg_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+def image_msg_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS,
+                     min_size: tuple[int, int] | None = None) -> np.ndarray:
     """Either image message -> (H, W, 3) uint8 RGB; dispatches on the fields present.
 
-    ``max_pixels`` bounds a compressed image's decoded size (a raw image is already in memory).
+    ``max_pixels`` bounds a compressed image's decoded size (a raw image is already in memory);
+    ``min_size`` allows a reduced JPEG decode (:func:`compressed_to_rgb`; raw images are
+    returned at full size).
     """
     if hasattr(msg, 'format') and not hasattr(msg, 'encoding'):
-        return compressed_to_rgb(msg, max_pixels)
+        return compressed_to_rgb(msg, max_pixels, min_size)
     if hasattr(msg, 'encoding'):
         return raw_to_rgb(msg)
     raise ConversionError(f'not an image message: {type(msg).__name__}')

@@ -7,6 +7,8 @@ from msg_conversions.image import (
     encode_rgb,
     encoded_to_compressed_msg,
     image_msg_to_rgb,
+    jpeg_reduction,
+    reduced_size,
     rgb_to_compressed_msg,
     rgb_to_image_msg,
 )
@@ -52,6 +54,58 @@ def test_jpeg_round_trip_is_close_and_png_exact(types):
     assert np.abs(jpeg.astype(int) - rgb).mean() < 3
     png = image_msg_to_rgb(rgb_to_compressed_msg(rgb, types, 0, 'f', 'png'))
     np.testing.assert_array_equal(png, rgb)
+
+
+@pytest.mark.parametrize(('size', 'min_size', 'factor'), [
+    ((1600, 900), (320, 176), 4),  # 400x225 still covers the small presets' input
+    ((1600, 900), (640, 360), 2),
+    ((800, 450), (320, 176), 2),
+    ((801, 451), (401, 226), 2),  # libjpeg rounds up: 401x226
+    ((801, 451), (402, 226), 1),
+    ((1600, 900), (100, 50), 8),
+    ((1600, 900), None, 1),
+    ((300, 200), (320, 176), 1),  # smaller than the network input: full size
+])
+def test_jpeg_reduction_is_the_largest_that_covers_min_size(size, min_size, factor):
+    assert jpeg_reduction(*size, min_size) == factor
+
+
+def test_reduced_decode_has_reduced_size_and_png_stays_full(types):
+    rgb = _rgb(57, 101)
+    jpeg = rgb_to_compressed_msg(rgb, types, 0, 'f', 'jpeg')
+    out = image_msg_to_rgb(jpeg, min_size=(20, 10))
+    assert out.shape == (15, 26, 3) and (26, 15) == reduced_size(101, 57, 4)
+    png = rgb_to_compressed_msg(rgb, types, 0, 'f', 'png')
+    np.testing.assert_array_equal(image_msg_to_rgb(png, min_size=(20, 10)), rgb)
+    with pytest.raises(ConversionError, match='reduction 3'):
+        reduced_size(101, 57, 3)
+
+
+def test_reduced_decode_of_a_sample_bag_frame_matches_full_decode_and_resize():
+    """Half-size decode, then the network's bilinear resize, against two full-size paths.
+
+    The frame is the front camera of bags/sample_nuscenes (800x450, JPEG quality 85, rendered).
+    Measured (OpenCV 5.1): mean |difference| 0.71 grey levels against full decode + INTER_AREA,
+    1.30 against full decode + INTER_LINEAR (what preprocess_frame does to a full image; that
+    path itself is 1.02 from INTER_AREA); at the decoded size 0.28 against full decode +
+    INTER_AREA to 400x225. The bounds leave a 2x margin or more.
+    """
+    from insmapper_ros.bags.reader import iter_messages
+
+    topic = '/cameras/cam_front/image_rect/compressed'
+    msg = next(iter(iter_messages('bags/sample_nuscenes', [topic]))).msg
+    full = image_msg_to_rgb(msg)
+    reduced = image_msg_to_rgb(msg, min_size=(320, 176))
+    assert full.shape == (450, 800, 3) and reduced.shape == (225, 400, 3)
+    network = (313, 176)  # the letterboxed size of 800x450 in a 320x176 input
+    ours = cv2.resize(reduced, network, interpolation=cv2.INTER_LINEAR).astype(int)
+    area = cv2.resize(full, network, interpolation=cv2.INTER_AREA)
+    linear = cv2.resize(full, network, interpolation=cv2.INTER_LINEAR)
+    assert np.abs(ours - area).mean() < 2.0
+    assert np.abs(ours - linear).mean() < 3.0
+    # at the decoded size itself the reduction is an area average of the full image
+    half_area = cv2.resize(full, (400, 225), interpolation=cv2.INTER_AREA)
+    assert np.abs(reduced.astype(int) - half_area).mean() < 2.0
 
 
 def test_jpeg_quality_changes_size():
