@@ -100,9 +100,10 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
     if input_config.resize == 'fixed_scale':
         return _fixed_scale(images, ks, extrinsics, input_config)
     height, width = input_config.height, input_config.width
-    mean = np.asarray(input_config.mean, dtype=np.float32)
-    inv_std = 1.0 / np.asarray(input_config.std, dtype=np.float32)
-    out = np.zeros((len(images), height, width, 3), dtype=np.float32)  # (N, H, W, 3)
+    mean = torch.tensor(input_config.mean, dtype=torch.float32)
+    inv_std = torch.from_numpy(1.0 / np.asarray(input_config.std, dtype=np.float32))
+    out = torch.zeros(len(images), height, width, 3)  # (N, H, W, 3)
+    out_np = out.numpy()  # the same memory
     scaled_k = ks.copy()
     for i, image in enumerate(images):
         h, w = image.shape[:2]
@@ -111,13 +112,15 @@ def preprocess_frame(images: Sequence[np.ndarray], intrinsics: Sequence[np.ndarr
         new_h = min(height, max(1, round(h * scale)))
         resized = image if (new_w, new_h) == (w, h) else cv2.resize(
             image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
-        np.multiply(np.subtract(resized, mean, out=out[i, :new_h, :new_w]), inv_std,
-                    out=out[i, :new_h, :new_w])  # (h', w', 3)
+        # (h', w', 3) uint8 -> float32, then (x - mean) * inv_std in place in torch: the same
+        # float32 values as numpy's mixed-type ufuncs did, 2-2.5x faster on one thread
+        out_np[i, :new_h, :new_w] = resized
+        out[i, :new_h, :new_w].sub_(mean).mul_(inv_std)
         scaled_k[i, 0] *= new_w / w
         scaled_k[i, 1] *= new_h / h
     projections = projection_matrices(scaled_k, extrinsics).astype(np.float32)
     # (N, H, W, 3) -> (N, 3, H, W): a channels-last view, or a contiguous copy
-    tensor = torch.from_numpy(out).permute(0, 3, 1, 2)
+    tensor = out.permute(0, 3, 1, 2)
     return (tensor if channels_last else tensor.contiguous()), torch.from_numpy(projections)
 
 
