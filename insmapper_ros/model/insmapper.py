@@ -21,6 +21,12 @@ mask: no attention crosses the sets and every other operation works per query or
 instance, so the one-to-one outputs are exactly those of k = 0 (the one-to-one pass also runs
 first, so it draws the same dropout and random-blocking numbers). In eval mode the extra
 queries are not run.
+
+Query cache (inference): the one-to-one queries' positional part, fused content and initial
+reference points depend on the weights alone (queries, fusion, reference-point layer). In eval
+mode without autograd and outside a trace they are computed once for batch 1 and reused while
+the weights of those modules (their identity and in-place version counters), the dtype and the
+autocast state are unchanged; training always recomputes them.
 """
 
 from __future__ import annotations
@@ -78,6 +84,7 @@ class InsMapper(nn.Module):
         self.cls_heads = nn.ModuleList(cls_heads)
         self.bev_seg_head = bev_seg_head
         self.one_to_many = one_to_many
+        self._query_cache: tuple[tuple, tuple[torch.Tensor, ...]] | None = None
 
     def forward(self, images: torch.Tensor, projections: torch.Tensor,
                 can_bus: torch.Tensor | None = None) -> ModelOutput:
@@ -115,8 +122,7 @@ class InsMapper(nn.Module):
         bev_shape = bev.shape[2:]
         bev_tokens = bev.flatten(2).transpose(1, 2)  # (B, Y*X, d)
 
-        layers = self._decode(self.queries(), cfg.queries.num_instances, bev_tokens,
-                              tuple(bev_shape))
+        layers = self._decode(None, cfg.queries.num_instances, bev_tokens, tuple(bev_shape))
         extras = {}
         if self.bev_seg_head is not None:
             extras['bev_seg'] = self.bev_seg_head(bev)
@@ -138,12 +144,49 @@ class InsMapper(nn.Module):
         # (B*N, d, h, w) -> (B, N, d, h, w)
         return features.view(batch, cams, *features.shape[1:])
 
-    def _decode(self, queries: torch.Tensor, num_instances: int, bev_tokens: torch.Tensor,
-                bev_shape: tuple[int, int]) -> list[LayerOutput]:
+    def _prepared_queries(self, queries: torch.Tensor, batch: int, dtype: torch.dtype
+                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Positional part, fused content and initial reference points of a query set.
+
+        Args:
+            queries: (Q'*P, 2d) query embeddings, instance-major.
+            batch: B.
+            dtype: the BEV features' dtype.
+
+        Returns:
+            (B, Q'*P, d) positional part, (B, Q'*P, d) fused content, (B, Q'*P, 2) float32
+            normalised reference points.
+        """
+        dims = self.config.embed_dims
+        query = queries.to(dtype)[None].expand(batch, -1, -1)  # (B, Q'*P, 2d)
+        query_pos, content = query[..., :dims], query[..., dims:]
+        content = self.fusion(query_pos, content)
+        with full_precision(query_pos):  # the points stay float32 under autocast (heads.py)
+            reference = self.reference_points(query_pos.float()).sigmoid()  # (B, Q'*P, 2)
+        return query_pos, content, reference
+
+    def _cached_queries(self, batch: int, dtype: torch.dtype
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`_prepared_queries` of the one-to-one queries, cached (module docstring)."""
+        if self.training or torch.is_grad_enabled() or torch.jit.is_tracing():
+            return self._prepared_queries(self.queries(), batch, dtype)
+        device = self.reference_points.weight.device
+        params = [*self.queries.parameters(), *self.fusion.parameters(),
+                  *self.reference_points.parameters()]
+        key = (dtype, str(device), torch.is_autocast_enabled(device.type),
+               torch.get_autocast_dtype(device.type),
+               tuple((id(p), p._version) for p in params))
+        if self._query_cache is None or self._query_cache[0] != key:
+            self._query_cache = (key, self._prepared_queries(self.queries(), 1, dtype))
+        return tuple(t.expand(batch, -1, -1) for t in self._query_cache[1])
+
+    def _decode(self, queries: torch.Tensor | None, num_instances: int,
+                bev_tokens: torch.Tensor, bev_shape: tuple[int, int]) -> list[LayerOutput]:
         """Fusion, reference points, decoder and heads for one query set.
 
         Args:
-            queries: (Q'*P, 2d) query embeddings, instance-major (Q' = ``num_instances``).
+            queries: (Q'*P, 2d) query embeddings, instance-major (Q' = ``num_instances``), or
+                None for the one-to-one queries (:meth:`_cached_queries`).
             num_instances: Q'.
             bev_tokens: (B, Y*X, d) BEV features.
             bev_shape: (Y, X).
@@ -154,11 +197,11 @@ class InsMapper(nn.Module):
         """
         batch = bev_tokens.shape[0]
         dims, num_p = self.config.embed_dims, self.config.queries.num_points
-        query = queries.to(bev_tokens.dtype)[None].expand(batch, -1, -1)  # (B, Q'*P, 2d)
-        query_pos, content = query[..., :dims], query[..., dims:]
-        content = self.fusion(query_pos, content)
-        with full_precision(query_pos):  # the points stay float32 under autocast (heads.py)
-            reference = self.reference_points(query_pos.float()).sigmoid()  # (B, Q'*P, 2)
+        if queries is None:
+            query_pos, content, reference = self._cached_queries(batch, bev_tokens.dtype)
+        else:
+            query_pos, content, reference = self._prepared_queries(queries, batch,
+                                                                   bev_tokens.dtype)
         layer_features, layer_points = self.decoder(content, query_pos, bev_tokens, bev_shape,
                                                     reference)
         layers = []
