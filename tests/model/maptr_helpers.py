@@ -35,13 +35,22 @@ def load_case(case: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], 
     folder = fixture_dir()
     inputs = dict(np.load(folder / f'case_{case}.npz'))
     outputs = dict(np.load(folder / f'outputs_case_{case}.npz'))
-    u8 = inputs['img_u8']
+    return inputs, outputs, maptr_image_tensor(inputs['img_u8'], inputs)
+
+
+def maptr_image_tensor(u8: np.ndarray, inputs: dict[str, np.ndarray]) -> np.ndarray:
+    """MapTR's ``img`` (1, N, 3, Hp, Wp) float32 from (N, h, w, 3) uint8 RGB images.
+
+    As the fixture READMEs define it: float32 ``(u8 - mean) / std`` with the case's
+    ``img_norm_mean`` / ``img_norm_std``, zero padding at the bottom and right up to
+    ``img_shape``.
+    """
     h, w = u8.shape[1:3]
     hp, wp = (int(v) for v in inputs['img_shape'][0][:2])
     norm = (u8.astype(np.float32) - inputs['img_norm_mean']) / inputs['img_norm_std']
     img = np.zeros((1, len(u8), 3, hp, wp), np.float32)
     img[0, :, :, :h, :w] = norm.transpose(0, 3, 1, 2)
-    return inputs, outputs, img
+    return img
 
 
 def nano_maptr_keys() -> list[str]:
