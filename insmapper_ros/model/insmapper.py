@@ -87,7 +87,8 @@ class InsMapper(nn.Module):
         self._query_cache: tuple[tuple, tuple[torch.Tensor, ...]] | None = None
 
     def forward(self, images: torch.Tensor, projections: torch.Tensor,
-                can_bus: torch.Tensor | None = None) -> ModelOutput:
+                can_bus: torch.Tensor | None = None,
+                backbone_features: torch.Tensor | None = None) -> ModelOutput:
         """Predict map instances for a batch of multi-camera frames.
 
         Args:
@@ -98,6 +99,9 @@ class InsMapper(nn.Module):
                 frame is ``config.bev_frame``: base_link for our presets, LIDAR_TOP for MapTR's).
             can_bus: (B, 18) MapTR's single-frame can_bus vector, for models with
                 ``view_transform.can_bus`` (None = zeros); ignored otherwise.
+            backbone_features: (B, N, C, h, w) the backbone's output for ``images``, computed
+                earlier (frozen-backbone training, :mod:`insmapper_ros.training.feature_cache`);
+                the backbone is then not run and ``images`` only gives the input size.
 
         Returns:
             :class:`ModelOutput`: ``pred_logits`` (B, Q, K), ``pred_points`` (B, Q, P, 2)
@@ -116,7 +120,7 @@ class InsMapper(nn.Module):
         if projections.shape != (batch, cams, 4, 4):
             raise InputError(f'projections must be {(batch, cams, 4, 4)}, '
                              f'got {tuple(projections.shape)}')
-        features = self.image_features(images)
+        features = self.image_features(images, backbone_features)
         bev = self.view_transform(features, projections, (height, width),
                                   can_bus)  # (B, d, Y, X)
         bev_shape = bev.shape[2:]
@@ -136,11 +140,20 @@ class InsMapper(nn.Module):
         return ModelOutput(pred_logits=last.pred_logits, pred_points=last.pred_points,
                            aux_outputs=layers[:-1], extras=extras)
 
-    def image_features(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3, H, W) normalised images -> (B, N, d, h, w) neck features."""
+    def image_features(self, images: torch.Tensor,
+                       backbone_features: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, N, 3, H, W) normalised images -> (B, N, d, h, w) neck features.
+
+        ``backbone_features`` (B, N, C, h, w), when given, is the backbone's output for
+        ``images`` (see :meth:`forward`): only the neck runs.
+        """
         batch, cams = images.shape[:2]
-        # (B, N, 3, H, W) -> (B*N, 3, H, W)
-        features = self.neck(self.backbone(images.flatten(0, 1))).contiguous()
+        # (B, N, ...) -> (B*N, ...)
+        if backbone_features is None:
+            backbone_features = self.backbone(images.flatten(0, 1))
+        else:
+            backbone_features = backbone_features.flatten(0, 1)
+        features = self.neck(backbone_features).contiguous()
         # (B*N, d, h, w) -> (B, N, d, h, w)
         return features.view(batch, cams, *features.shape[1:])
 
