@@ -55,6 +55,11 @@ class TrainConfig:
         photometric: photometric distortion of the training images (MapTR: on).
         grid_mask: GridMask (ratio 0.5, p 0.7, MapTR: on); off by default here: on our small
             CPU runs it slowed convergence more than it regularised.
+        feature_cache: 0 trains the backbone; k > 0 freezes it and computes its output once
+            per frame and photometric variant, k variants per frame
+            (:mod:`insmapper_ros.training.feature_cache`); not with ``grid_mask``.
+        feature_cache_mb: memory bound of the cached backbone outputs in MiB; beyond it they
+            are computed on every use.
         checkpoint_every: steps between checkpoints (one is always written at the end).
         log_every: steps between CSV log rows.
         val_every: steps between validation passes (0 = only at the end, when val bags exist).
@@ -75,6 +80,8 @@ class TrainConfig:
     precision: str = 'auto'
     photometric: bool = True
     grid_mask: bool = False
+    feature_cache: int = 0
+    feature_cache_mb: int = 4096
     checkpoint_every: int = 500
     log_every: int = 10
     val_every: int = 0
@@ -86,12 +93,16 @@ class TrainConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f'train.{name} = {getattr(self, name)!r} must be > 0')
         for name in ('weight_decay', 'backbone_lr_mult', 'warmup_steps', 'grad_clip',
-                     'val_every', 'keep_checkpoints', 'seed'):
+                     'val_every', 'keep_checkpoints', 'seed', 'feature_cache',
+                     'feature_cache_mb'):
             if getattr(self, name) < 0:
                 raise ConfigError(f'train.{name} = {getattr(self, name)!r} must be >= 0')
         for name in ('warmup_ratio', 'min_lr_ratio'):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ConfigError(f'train.{name} = {getattr(self, name)!r} must be in (0, 1]')
+        if self.feature_cache and self.grid_mask:
+            raise ConfigError('train.feature_cache needs train.grid_mask off: the cached '
+                              'backbone output cannot see a fresh mask on every step')
         if self.precision not in PRECISIONS:
             raise ConfigError(f'train.precision = {self.precision!r} is not one of '
                               f'{list(PRECISIONS)}')

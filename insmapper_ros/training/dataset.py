@@ -63,7 +63,8 @@ class BagDataset(FrameCache):
     config, optional cache folder and progress callback) and raises what it raises.
     """
 
-    def sample(self, index: int, seed: int | None = None, photometric: bool = False) -> Sample:
+    def sample(self, index: int, seed: int | None = None, photometric: bool = False,
+               image_seed: int | None = None) -> Sample:
         """A model-ready sample of frame ``index``.
 
         Args:
@@ -71,11 +72,17 @@ class BagDataset(FrameCache):
             seed: seed of this sample's augmentation and polygon-shift subset; None: no
                 augmentation, shift subsets from ``default_rng(0)``.
             photometric: apply :func:`photometric_distortion` to every camera (needs a seed).
+            image_seed: when given, the photometric distortion draws from its own generator
+                seeded with it (one of a frame's fixed variants, for the feature cache) and
+                ``seed`` only drives the shift subsets.
         """
         frame = self.frame(index)
         rng = np.random.default_rng(0 if seed is None else seed)
         images = [np.asarray(im) for im in frame.images]
-        if photometric and seed is not None:
+        if photometric and image_seed is not None:
+            image_rng = np.random.default_rng(image_seed)
+            images = [photometric_distortion(im, image_rng) for im in images]
+        elif photometric and seed is not None:
             images = [photometric_distortion(im, rng) for im in images]
         image_t, projections = preprocess_frame(images, frame.intrinsics,
                                                 frame.base_from_optical, self.config.input)

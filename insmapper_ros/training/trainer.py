@@ -56,6 +56,7 @@ from insmapper_ros.training.bev_seg import bev_seg_loss
 from insmapper_ros.training.config import TrainConfig, save_train_config
 from insmapper_ros.training.dataset import BagDataset, collate
 from insmapper_ros.training.distributed import DistInfo, barrier, unwrap, wrap_model
+from insmapper_ros.training.feature_cache import BackboneFeatureCache, freeze_backbone
 from insmapper_ros.training.losses import SetCriterion
 from insmapper_ros.training.one_to_many import OneToManyCriterion
 from insmapper_ros.training.schedule import build_optimizer, set_lr
@@ -197,6 +198,11 @@ class Trainer:
         model = build_model(model_config)
         if model_config.backbone.pretrained:  # --resume and --init then replace these weights
             load_pretrained(model.backbone)
+        self.feature_cache = None
+        if train_config.feature_cache:
+            freeze_backbone(model.backbone)  # before the optimizer: no backbone group
+            self.feature_cache = BackboneFeatureCache(
+                model.backbone, train_config.feature_cache_mb * 2 ** 20)
         self.model = wrap_model(model.train(), self.info)
         self.optimizer = build_optimizer(self.model, train_config)
         self.criterion = SetCriterion(bev_range=bev_range_of(model_config.bev_range_m))
@@ -355,6 +361,11 @@ class Trainer:
     def _sample_seed(self, epoch: int, index: int) -> int:
         return int(np.random.SeedSequence([self.config.seed, epoch, index]).generate_state(1)[0])
 
+    def _variant_seed(self, index: int, variant: int) -> int:
+        """Photometric seed of a frame's cached variant: fixed for the whole run."""
+        return int(np.random.SeedSequence([self.config.seed, index, variant, 1])
+                   .generate_state(1)[0])
+
     def train_step(self) -> tuple[dict[str, float], float, float]:
         """One optimiser step; returns (losses, lr, grad norm).
 
@@ -363,8 +374,11 @@ class Trainer:
         """
         cfg, device = self.config, self.info.device
         epoch, indices = self._batch_indices(self.step)
-        samples = [self.train_set.sample(i, self._sample_seed(epoch, i), cfg.photometric)
-                   for i in indices]
+        seeds = [self._sample_seed(epoch, i) for i in indices]
+        variants = [seed % cfg.feature_cache if cfg.feature_cache else None for seed in seeds]
+        samples = [self.train_set.sample(i, seed, cfg.photometric,
+                                         None if v is None else self._variant_seed(i, v))
+                   for i, seed, v in zip(indices, seeds, variants, strict=True)]
         images, projections, targets = collate(samples)
         images, projections = images.to(device), projections.to(device)
         if cfg.grid_mask:
@@ -374,7 +388,11 @@ class Trainer:
         context = (torch.autocast(device.type, dtype=self.autocast_dtype)
                    if self.autocast_dtype is not None else nullcontext())
         with context:
-            output = self.model(images, projections)
+            features = None
+            if self.feature_cache is not None:
+                features = self.feature_cache.features(list(zip(indices, variants, strict=True)),
+                                                       images)
+            output = self.model(images, projections, backbone_features=features)
         floated = _float_output(output)
         losses = self.criterion(floated, targets)
         if 'bev_seg' in output.extras:
@@ -426,6 +444,10 @@ class Trainer:
         end = min(self.config.max_steps, stop_at if stop_at is not None else 1 << 62)
         if self.info.is_main:
             self._write_run_files(resume, init if resume is None else None)
+        if self.feature_cache is not None and self.info.is_main:
+            print(f'[feature cache] backbone frozen; its output is computed once per frame and '
+                  f'variant ({self.config.feature_cache} per frame, at most '
+                  f'{self.config.feature_cache_mb} MiB)', file=sys.stderr, flush=True)
         bar = self._progress_bar(end)
         log_file, writer = None, None
         last_losses: dict[str, float] = {}
@@ -459,6 +481,11 @@ class Trainer:
                 if (self.val_set is not None and self.config.val_every
                         and self.step % self.config.val_every == 0 and self.step < end):
                     val = self._validate()
+            if self.feature_cache is not None and self.info.is_main:
+                cache = self.feature_cache
+                print(f'[feature cache] {len(cache)} outputs held ({cache.bytes / 2 ** 20:.0f} '
+                      f'MiB); hits {cache.hits}, misses {cache.misses} ({cache.uncached} over '
+                      'the memory bound)', file=sys.stderr, flush=True)
             checkpoint = self.save()
             if self.val_set is not None:
                 val = self._validate()
