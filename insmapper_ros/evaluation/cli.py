@@ -141,7 +141,7 @@ def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
     import torch
 
     from insmapper_ros.bags.frame_cache import FrameCache
-    from insmapper_ros.evaluation.predict import predict_dataset
+    from insmapper_ros.evaluation.predict import predict_dataset, scoring_pairs
     from insmapper_ros.model.checkpoint import load_model
     from insmapper_ros.model.mapper import resolve_device
 
@@ -150,13 +150,10 @@ def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
     model = load_model(args.checkpoint)
     device = resolve_device(args.device)
     frames = FrameCache(gt_bags, model.config, args.cache_dir)
-    preds = predict_dataset(model.to(device), frames, device, args.batch_size)
-    # a model of K < 4 classes (MapTR's 3) is scored on its own classes only
-    num_classes = model.config.num_classes
-    pairs = [([e for e in frames.frame(i).ground_truth if e.category < num_classes], p)
-             for i, p in enumerate(preds)]
+    pairs, class_names = scoring_pairs(
+        frames, predict_dataset(model.to(device), frames, device, args.batch_size))
     return pairs, {'gt_frames': len(frames), 'checkpoint': str(args.checkpoint),
-                   'preset': model.config.preset}, CLASS_NAMES[:num_classes]
+                   'preset': model.config.preset}, class_names
 
 
 def main(argv: list[str] | None = None) -> int:

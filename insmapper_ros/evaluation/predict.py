@@ -7,9 +7,10 @@ preprocessed exactly as :class:`~insmapper_ros.model.mapper.MapPredictor` does
 (:func:`~insmapper_ros.model.preprocess.preprocess_frame`), without augmentation.
 
 Models that predict in another BEV frame (MapTR's, ``config.bev_frame = nuscenes_lidar``) run in
-its default pose (:func:`~insmapper_ros.model.bev_frame.default_base_from_bev`) and their
-predictions are moved to ``base_link``, as the node does; models with fewer classes than the
-ground truth (MapTR's three) are scored on their classes only.
+its default pose (:meth:`~insmapper_ros.model.bev_frame.BevFrame.default`) and their predictions
+are moved to ``base_link`` by the same :class:`~insmapper_ros.model.bev_frame.BevFrame` the node's
+predictor uses; models with fewer classes than the ground truth (MapTR's three) are scored on
+their classes only.
 """
 
 from __future__ import annotations
@@ -23,22 +24,18 @@ from torch import nn
 
 from insmapper_ros.bags.frame_cache import FrameCache
 from insmapper_ros.evaluation.chamfer_ap import EvalResult, evaluate, frame_from_elements
-from insmapper_ros.geometry import invert_transform
 from insmapper_ros.map_element import CLASS_NAMES, MapElement
-from insmapper_ros.model.bev_frame import default_base_from_bev, elements_to_base
+from insmapper_ros.model.bev_frame import BevFrame
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
 
-def _model_input(frames: FrameCache, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(N, 3, H, W) images and (N, 4, 4) projections of frame ``index``."""
+def _model_input(frames: FrameCache, index: int,
+                 bev: BevFrame) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 3, H, W) images and (N, 4, 4) projections (into ``bev``) of frame ``index``."""
     frame = frames.frame(index)
-    base_from_optical = frame.base_from_optical
-    if frames.config.bev_frame != 'base_link':  # bev <- optical = bev <- base @ base <- optical
-        bev_from_base = invert_transform(default_base_from_bev(frames.config.bev_frame))
-        base_from_optical = [bev_from_base @ np.asarray(t, np.float64) for t in base_from_optical]
     return preprocess_frame([np.asarray(im) for im in frame.images], frame.intrinsics,
-                            base_from_optical, frames.config.input)
+                            bev.cameras_to_bev(frame.base_from_optical), frames.config.input)
 
 
 @torch.no_grad()
@@ -63,10 +60,11 @@ def predict_dataset(model: nn.Module, frames: FrameCache, device: torch.device,
     was_training = model.training
     model.eval()
     bev_range = bev_range_of(frames.config.bev_range_m)
+    bev = BevFrame.default(frames.config.bev_frame)
     out: list[list[MapElement]] = []
     try:
         for start in range(0, len(frames), batch_size):
-            batch = [_model_input(frames, i)
+            batch = [_model_input(frames, i, bev)
                      for i in range(start, min(start + batch_size, len(frames)))]
             images = torch.stack([b[0] for b in batch]).to(device)
             projections = torch.stack([b[1] for b in batch]).to(device)
@@ -74,11 +72,7 @@ def predict_dataset(model: nn.Module, frames: FrameCache, device: torch.device,
                        if autocast_dtype is not None else nullcontext())
             with context:
                 output = model(images, projections)
-            elements = postprocess(output, bev_range)
-            if frames.config.bev_frame != 'base_link':
-                base_from_bev = default_base_from_bev(frames.config.bev_frame)
-                elements = [elements_to_base(e, base_from_bev) for e in elements]
-            out.extend(elements)
+            out.extend(bev.elements_to_base(e) for e in postprocess(output, bev_range))
             if progress is not None:
                 progress(len(batch))
     finally:
@@ -86,14 +80,35 @@ def predict_dataset(model: nn.Module, frames: FrameCache, device: torch.device,
     return out
 
 
+ScoringPair = tuple[list[MapElement], list[MapElement]]
+
+
+def scoring_pairs(frames: FrameCache, predictions: list[list[MapElement]]
+                  ) -> tuple[list[ScoringPair], tuple[str, ...]]:
+    """Per-frame (ground truth, predictions) pairs and the class names they are scored on.
+
+    A model of K < 4 classes (MapTR's 3) is scored on the first K, its own: the ground truth of
+    the other classes is left out of each pair.
+
+    Args:
+        frames: the decoded frames; ``frames.config`` is the model's config.
+        predictions: one list of predicted elements per frame, in frame order.
+
+    Returns:
+        The pairs in frame order, and the first K names of
+        :data:`~insmapper_ros.map_element.CLASS_NAMES`.
+    """
+    num_classes = frames.config.num_classes
+    pairs = [([e for e in frames.frame(i).ground_truth if e.category < num_classes], pred)
+             for i, pred in enumerate(predictions)]
+    return pairs, CLASS_NAMES[:num_classes]
+
+
 def score_predictions(frames: FrameCache,
                       predictions: list[list[MapElement]]) -> EvalResult:
     """Chamfer AP of per-frame predictions against the frames' ground truth.
 
-    A model of K < 4 classes is scored on the first K (its own); the GT of the others is left out.
+    The ground truth and the classes are those of :func:`scoring_pairs`.
     """
-    num_classes = frames.config.num_classes
-    scored = [frame_from_elements([e for e in frames.frame(i).ground_truth
-                                   if e.category < num_classes], pred)
-              for i, pred in enumerate(predictions)]
-    return evaluate(scored, CLASS_NAMES[:num_classes])
+    pairs, class_names = scoring_pairs(frames, predictions)
+    return evaluate([frame_from_elements(gt, pred) for gt, pred in pairs], class_names)

@@ -1,4 +1,4 @@
-"""The frame a model's BEV is centred in, and the one conversion of its predictions to base_link.
+"""The frame a model's BEV is centred in, and the one conversion of cameras and predictions.
 
 Our presets predict in ``base_link``. MapTR predicts in nuScenes' ``LIDAR_TOP`` frame (x right,
 y forward, z up; ``pc_range`` [-15, -30, -2, 15, 30, 2]) and projects with ``lidar2img``. Our
@@ -11,22 +11,25 @@ rigs have no such sensor, so a ``maptr_*`` model runs in a *virtual* frame ``bev
 - configurable as numbers (``x y z yaw_deg [pitch_deg roll_deg]``, :func:`parse_pose`) or, in the
   node, from a TF frame.
 
-The cameras' ``bev <- optical`` transforms are ``inv(base_from_bev) @ base_from_optical``, so the
-map depends only on ``base_from_bev`` and the rig, not on where the rig came from (a bag's
-``/tf_static`` or a calibration file). Predicted points (2D in the BEV frame, taken at z = 0 of
-that frame: MapTR's lines carry no height) go to base_link with
-:func:`insmapper_ros.geometry.transform_points`.
+:class:`BevFrame` holds one such pose and both conversions, for
+:class:`~insmapper_ros.model.mapper.MapPredictor` and the evaluation
+(:func:`~insmapper_ros.evaluation.predict.predict_dataset`) alike. The cameras' ``bev <- optical``
+transforms are ``inv(base_from_bev) @ base_from_optical``, so the map depends only on
+``base_from_bev`` and the rig, not on where the rig came from (a bag's ``/tf_static`` or a
+calibration file). Predicted points (2D in the BEV frame, taken at z = 0 of that frame: MapTR's
+lines carry no height) go to base_link with :func:`insmapper_ros.geometry.transform_points`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.geometry import make_transform, transform_points
+from insmapper_ros.geometry import invert_transform, make_transform, transform_points
 from insmapper_ros.map_element import MapElement
 
 NUSCENES_LIDAR_TRANSLATION_M = (0.943713, 0.0, 1.84023)
@@ -78,9 +81,61 @@ def parse_pose(text: str) -> np.ndarray:
     return pose_transform(*values)
 
 
-def elements_to_base(elements: list[MapElement], base_from_bev: np.ndarray) -> list[MapElement]:
-    """Map elements in the BEV frame -> the same elements in ``base_link``."""
-    if np.array_equal(base_from_bev, np.eye(4)):
-        return [dataclasses.replace(e, frame_id='base_link') for e in elements]
-    return [dataclasses.replace(e, points_m=transform_points(base_from_bev, e.points_m),
-                                frame_id='base_link') for e in elements]
+@dataclasses.dataclass(frozen=True, eq=False)
+class BevFrame:
+    """A model's BEV frame placed in ``base_link``: cameras into it, predictions out of it.
+
+    Build it once per model (:meth:`default` or :meth:`from_pose`), not per frame.
+
+    Attributes:
+        base_from_bev: (4, 4) float64 ``base_link <- bev``.
+        bev_from_base: (4, 4) float64, its inverse.
+    """
+
+    base_from_bev: np.ndarray
+    bev_from_base: np.ndarray
+
+    @classmethod
+    def from_pose(cls, base_from_bev: np.ndarray) -> BevFrame:
+        """The frame at ``base_from_bev``.
+
+        Raises:
+            ConfigError: when it is not a finite 4x4 transform (naming the value).
+        """
+        base_from_bev = np.asarray(base_from_bev, dtype=np.float64)
+        if base_from_bev.shape != (4, 4) or not np.all(np.isfinite(base_from_bev)):
+            raise ConfigError(f'base_from_bev must be a finite 4x4 transform, got '
+                              f'{base_from_bev!r}')
+        return cls(base_from_bev, invert_transform(base_from_bev))
+
+    @classmethod
+    def default(cls, bev_frame: str) -> BevFrame:
+        """The default pose of a config's ``bev_frame`` (:func:`default_base_from_bev`).
+
+        Raises:
+            ConfigError: for an unknown frame name.
+        """
+        return cls.from_pose(default_base_from_bev(bev_frame))
+
+    @property
+    def is_base_link(self) -> bool:
+        """Whether the BEV frame is ``base_link`` itself (both conversions are then no-ops)."""
+        return bool(np.array_equal(self.base_from_bev, np.eye(4)))
+
+    def cameras_to_bev(self, base_from_optical: Sequence[np.ndarray] | np.ndarray
+                       ) -> Sequence[np.ndarray] | np.ndarray:
+        """N (4, 4) ``base_link <- optical`` -> ``bev <- optical``.
+
+        ``bev <- optical = bev <- base @ base <- optical``, per camera, in float64; in
+        ``base_link`` the input is returned as given.
+        """
+        if self.is_base_link:
+            return base_from_optical
+        return [self.bev_from_base @ np.asarray(t, dtype=np.float64) for t in base_from_optical]
+
+    def elements_to_base(self, elements: list[MapElement]) -> list[MapElement]:
+        """Map elements in the BEV frame -> the same elements in ``base_link``."""
+        if self.is_base_link:
+            return [dataclasses.replace(e, frame_id='base_link') for e in elements]
+        return [dataclasses.replace(e, points_m=transform_points(self.base_from_bev, e.points_m),
+                                    frame_id='base_link') for e in elements]

@@ -44,9 +44,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from insmapper_ros.devices import DEVICES
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.geometry import invert_transform
 from insmapper_ros.map_element import MapElement
-from insmapper_ros.model.bev_frame import default_base_from_bev, elements_to_base
+from insmapper_ros.model.bev_frame import BevFrame
 from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.insmapper import InsMapper, build_model
@@ -206,22 +205,19 @@ class MapPredictor:
         self._fast = fast
         self._runner = inference_model(self._model) if fast else self._model
         self.last_timing = Timing(0.0, 0.0, 0.0)
-        self.base_from_bev = default_base_from_bev(model.config.bev_frame)
+        self._bev = BevFrame.default(model.config.bev_frame)
 
     @property
     def base_from_bev(self) -> np.ndarray:
         """(4, 4) ``base_link <- bev``, the frame the model's BEV is centred in."""
-        return self._base_from_bev
+        return self._bev.base_from_bev
 
     @base_from_bev.setter
     def base_from_bev(self, value: np.ndarray) -> None:
-        value = np.asarray(value, dtype=np.float64)
-        if value.shape != (4, 4) or not np.all(np.isfinite(value)):
-            raise ConfigError(f'base_from_bev must be a finite 4x4 transform, got {value!r}')
-        if self.config.bev_frame == 'base_link' and not np.array_equal(value, np.eye(4)):
+        bev = BevFrame.from_pose(value)
+        if self.config.bev_frame == 'base_link' and not bev.is_base_link:
             raise ConfigError('this model predicts in base_link; its BEV frame cannot move')
-        self._base_from_bev = value
-        self._bev_from_base = invert_transform(value)
+        self._bev = bev
 
     @property
     def uses_can_bus(self) -> bool:
@@ -298,11 +294,8 @@ class MapPredictor:
             CalibrationError: invalid intrinsics or extrinsics (naming the camera index).
         """
         start = time.perf_counter()
-        if self.config.bev_frame != 'base_link':
-            # bev <- optical = bev <- base @ base <- optical, per camera
-            base_from_optical = [self._bev_from_base @ np.asarray(t, dtype=np.float64)
-                                 for t in base_from_optical]
-        image_tensor, projections = preprocess_frame(images, intrinsics, base_from_optical,
+        image_tensor, projections = preprocess_frame(images, intrinsics,
+                                                     self._bev.cameras_to_bev(base_from_optical),
                                                      self.config.input,
                                                      channels_last=self._fast)
         image_tensor = image_tensor[None].to(self._device, non_blocking=True)
@@ -343,10 +336,8 @@ class MapPredictor:
         """
         output = self.predict_raw(images, intrinsics, base_from_optical, can_bus)
         start = time.perf_counter()
-        elements = postprocess(output, bev_range_of(self.config.bev_range_m), score_threshold,
-                               max_elements)[0]
-        if self.config.bev_frame != 'base_link':
-            elements = elements_to_base(elements, self._base_from_bev)
+        elements = self._bev.elements_to_base(postprocess(
+            output, bev_range_of(self.config.bev_range_m), score_threshold, max_elements)[0])
         self.last_timing = Timing(self.last_timing.preprocess_ms, self.last_timing.model_ms,
                                   (time.perf_counter() - start) * 1e3)
         return elements

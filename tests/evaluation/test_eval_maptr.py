@@ -12,7 +12,7 @@ import torch
 
 from insmapper_ros.bags.frame_cache import FrameCache
 from insmapper_ros.evaluation.cli import main as eval_main
-from insmapper_ros.evaluation.predict import predict_dataset
+from insmapper_ros.evaluation.predict import predict_dataset, scoring_pairs
 from insmapper_ros.model.mapper import MapPredictor
 from tests.model.maptr_helpers import imported_maptr_nano
 
@@ -53,3 +53,16 @@ def test_eval_cli_scores_a_three_class_model_on_its_classes(maptr, capsys):
     assert eval_main(['--gt', str(bag), '--checkpoint', str(checkpoint), '--threads', '1']) == 0
     table = capsys.readouterr().out
     assert 'boundary' in table and 'centerline' not in table
+
+
+def test_scoring_pairs_leave_out_the_ground_truth_of_classes_the_model_lacks(maptr):
+    model, _, bag = maptr
+    frames = FrameCache([bag], model.config)
+    full = frames.frame(0).ground_truth
+    assert any(e.category == 3 for e in full)  # the world has centerlines
+    pairs, class_names = scoring_pairs(frames, [[]])
+    assert class_names == ('divider', 'ped_crossing', 'boundary')
+    gt, predictions = pairs[0]
+    assert predictions == []
+    assert [e.category for e in gt] == [e.category for e in full if e.category < 3]
+    assert len(gt) < len(full)

@@ -16,6 +16,7 @@ from insmapper_ros.evaluation.predict import (  # noqa: E402
     predict_dataset,
     score_predictions,
 )
+from insmapper_ros.model.bev_frame import BevFrame  # noqa: E402
 from insmapper_ros.model.insmapper import build_model  # noqa: E402
 from insmapper_ros.training.dataset import BagDataset  # noqa: E402
 
@@ -30,7 +31,7 @@ def test_model_input_is_the_unaugmented_training_sample(bag):
     frames, dataset = FrameCache([bag], config), BagDataset([bag], config)
     assert len(frames) == len(dataset) == 3
     for i in range(len(frames)):
-        images, projections = _model_input(frames, i)
+        images, projections = _model_input(frames, i, BevFrame.default(config.bev_frame))
         sample = dataset.sample(i)
         torch.testing.assert_close(images, sample.images, rtol=0, atol=0)
         torch.testing.assert_close(projections, sample.projections, rtol=0, atol=0)

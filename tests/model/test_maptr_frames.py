@@ -19,8 +19,8 @@ from insmapper_ros.errors import ConfigError, InputError
 from insmapper_ros.geometry import invert_transform, transform_points
 from insmapper_ros.model import build_model, preset
 from insmapper_ros.model.bev_frame import (
+    BevFrame,
     default_base_from_bev,
-    elements_to_base,
     parse_pose,
     pose_transform,
 )
@@ -156,10 +156,26 @@ def test_predictor_bev_frame_is_configurable(nano_predictor):
         small.base_from_bev = parse_pose('1 0 0 0')
 
 
+def test_bev_frame_moves_cameras_in_and_is_a_no_op_in_base_link():
+    base_from_optical = [pose_transform(1.0, 0.5, 1.6, 30.0),
+                         pose_transform(-1.0, 0.0, 1.5, 180.0)]
+    bev = BevFrame.from_pose(parse_pose('0.9 0.1 1.8 -88'))
+    in_bev = bev.cameras_to_bev(base_from_optical)
+    for t, moved in zip(base_from_optical, in_bev, strict=True):
+        assert not np.allclose(moved, t)
+        np.testing.assert_allclose(bev.base_from_bev @ moved, t, atol=1e-12)
+    identity = BevFrame.default('base_link')
+    assert identity.is_base_link and not bev.is_base_link
+    assert identity.cameras_to_bev(base_from_optical) is base_from_optical
+    for bad in (np.eye(3), np.full((4, 4), np.nan)):
+        with pytest.raises(ConfigError, match='finite 4x4'):
+            BevFrame.from_pose(bad)
+
+
 def test_elements_to_base_moves_points():
     from insmapper_ros.map_element import MapElement
     element = MapElement(category=0, points_m=np.array([[0.0, 0.0], [1.0, 0.0]]),
                          frame_id='bev')
-    moved = elements_to_base([element], default_base_from_bev('nuscenes_lidar'))[0]
+    moved = BevFrame.default('nuscenes_lidar').elements_to_base([element])[0]
     np.testing.assert_allclose(moved.points_m, [[0.943713, 0.0], [0.943713, -1.0]], atol=1e-12)
     assert moved.frame_id == 'base_link'
