@@ -1,14 +1,21 @@
-"""An in-process ROS graph around InsMapperNode: a peer that feeds frames and collects outputs.
+"""The node tests' shared set-up: an in-process ROS graph around InsMapperNode, and processes.
 
-Each harness owns its own rclpy context on a random ROS_DOMAIN_ID, localhost only.
+:class:`Harness` is a peer that feeds frames to an in-process node and collects its outputs;
+each harness owns its own rclpy context on a random ROS_DOMAIN_ID, localhost only. The process
+tests start ``insmapper_node`` with :func:`write_params` and :func:`start_node` (their
+environment is the ``ros_env`` fixture of tests/node/conftest.py) and end it with :func:`stop`.
 """
 
 from __future__ import annotations
 
 import os
 import random
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -18,6 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from insmapper_ros.map_element import MapElement
+from insmapper_ros.node.diagnostics import values_of
 from insmapper_ros.node.model_loader import LoadedPredictor
 from insmapper_ros.node.node import InsMapperNode
 from msg_conversions.camera_info import Intrinsics, intrinsics_to_camera_info_msg
@@ -27,6 +35,8 @@ from msg_conversions.transform import matrix_to_transform_stamped, transforms_to
 from msg_conversions.types import rclpy_types
 
 CAMS = ('cam_front', 'cam_back')
+TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
+OK, WARN = b'\x00', b'\x01'  # DiagnosticStatus levels as rclpy holds them
 W, H = 32, 24
 K = np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, 1]])
 T0 = 1_700_000_000_000_000_000
@@ -54,7 +64,10 @@ def _set_env() -> None:
 
 
 class Harness:
-    """The node under test plus a peer node, spun by one executor on a thread."""
+    """The node under test plus a peer node, spun by one executor on a thread.
+
+    A context manager: ``with Harness(FakePredictor()) as h:`` closes it at the end.
+    """
 
     def __init__(self, predictor: FakePredictor, params: dict | None = None) -> None:
         _set_env()
@@ -105,14 +118,37 @@ class Harness:
                       and self.peer.count_publishers('/insmapper_node/map_elements') > 0,
                       'discovery')
 
+    def __enter__(self) -> Harness:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def _append(self, target: list, msg) -> None:
         with self.lock:
             target.append(msg)
+
+    def fault_count(self, key: str) -> int:
+        """The node's count of fault ``key`` (e.g. ``fault/decode/cam_back``), 0 if none."""
+        return self.node.health().faults.get(key, 0)
+
+    def diagnostics_values(self, status_suffix: str, key: str) -> list[str | None]:
+        """Values of ``key`` in every received status whose name ends with ``status_suffix``."""
+        with self.lock:
+            return [values_of(s).get(key) for d in self.diagnostics for s in d.status
+                    if s.name.endswith(status_suffix)]
 
     def publish_tf(self, cameras=CAMS) -> None:
         transforms = [matrix_to_transform_stamped(np.eye(4), 'base_link', f'{c}_optical', T0,
                                                   self.types) for c in cameras]
         self.tf_pub.publish(transforms_to_tf_message(transforms, self.types))
+
+    def publish_bad_tf(self, camera: str, translation_x: float) -> None:
+        """Publish ``base_link <- <camera>_optical`` with translation x = ``translation_x``."""
+        stamped = matrix_to_transform_stamped(np.eye(4), 'base_link', f'{camera}_optical', T0,
+                                              self.types)
+        stamped.transform.translation.x = translation_x
+        self.tf_pub.publish(transforms_to_tf_message([stamped], self.types))
 
     def publish_info(self, camera: str, width: int = W, height: int = H, k=None) -> None:
         """Publish a CameraInfo; ``k`` (3, 3), possibly invalid, overrides the good K."""
@@ -142,11 +178,15 @@ class Harness:
         """True once the node holds a valid CameraInfo for ``camera`` (its assembler's state)."""
         return isinstance(self.node._assembler._intrinsics.get(camera), Intrinsics)
 
+    def publish_infos(self, width: int = W, height: int = H) -> None:
+        """Publish a good CameraInfo of every camera and wait until the node holds them all."""
+        for cam in CAMS:
+            self.publish_info(cam, width, height)
+        self.wait_for(lambda: all(self.has_camera_info(c) for c in CAMS), 'camera_info')
+
     def setup_calibration(self) -> None:
         self.publish_tf()
-        for cam in CAMS:
-            self.publish_info(cam)
-        self.wait_for(lambda: all(self.has_camera_info(c) for c in CAMS), 'camera_info')
+        self.publish_infos()
 
     def output_stamps(self) -> list[int]:
         with self.lock:
@@ -163,9 +203,54 @@ class Harness:
     def wait_output(self, stamp_ns: int, timeout_s: float = 10.0) -> None:
         self.wait_for(lambda: stamp_ns in self.output_stamps(), f'output {stamp_ns}', timeout_s)
 
+    def assert_resumes(self, k: int) -> None:
+        """Publish frame ``k`` and wait for its output."""
+        self.wait_output(self.publish_frame(k))
+
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
         self.peer.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self.thread.join(5.0)
+
+
+def write_params(path: Path, params: dict) -> Path:
+    """Write ``params`` as an rcl parameters file for every node (``/**``); returns ``path``."""
+    lines = ['/**:', '  ros__parameters:']
+    for key, value in params.items():
+        if isinstance(value, bool):
+            text = 'true' if value else 'false'
+        elif isinstance(value, (list, tuple)):
+            text = '[' + ', '.join(value) + ']'
+        elif isinstance(value, str):
+            text = f"'{value}'"
+        else:
+            text = repr(value)
+        lines.append(f'    {key}: {text}')
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+def start_node(env: dict, params_file: Path) -> subprocess.Popen:
+    """``insmapper_node`` as a process with ``params_file``; stdout and stderr in one text pipe."""
+    return subprocess.Popen(
+        [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
+         str(params_file)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout_s: float = 30.0) -> tuple[int, str]:
+    """Send ``sig`` (if still running), wait; returns the exit code and the whole output.
+
+    Raises:
+        AssertionError: when the process ignores the signal for ``timeout_s`` (it is killed).
+    """
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f'process ignored {sig!r}:\n{out}') from None
+    return proc.returncode, out

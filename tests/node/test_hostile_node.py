@@ -11,19 +11,14 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
-from node_harness import CAMS, PERIOD_NS, T0, FakePredictor, Harness  # noqa: E402
+from node_harness import CAMS, PERIOD_NS, T0, WARN, FakePredictor, Harness  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import (  # noqa: E402
     QoSProfile,
     ReliabilityPolicy,
 )
 
-from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.image import encode_rgb, encoded_to_compressed_msg  # noqa: E402
-from msg_conversions.transform import (  # noqa: E402
-    matrix_to_transform_stamped,
-    transforms_to_tf_message,
-)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 S = 1_000_000_000
@@ -31,24 +26,10 @@ GIB = 1 << 30
 
 
 @pytest.fixture
-def harness():
+def harness_params():
     # Reliable input (the harness publishes reliable), so exact fault counts cannot be thinned
     # by a lost sample; tests/node/test_node_faults.py covers the default sensor-data QoS.
-    h = Harness(FakePredictor(), params={'input.qos': 'reliable'})
-    h.setup_calibration()
-    yield h
-    h.close()
-
-
-def fault_count(h, key):
-    return h.node.health().faults.get(key, 0)
-
-
-def diagnostics_value(h, status_suffix, key):
-    """Values of ``key`` in every received status whose name ends with ``status_suffix``."""
-    with h.lock:
-        return [values_of(s).get(key) for d in h.diagnostics for s in d.status
-                if s.name.endswith(status_suffix)]
+    return {'input.qos': 'reliable'}
 
 
 def jpeg_bomb(h, camera, stamp_ns, width=30000, height=30000):
@@ -70,12 +51,12 @@ def test_jpeg_bombs_are_size_faults_memory_stays_bounded_and_output_resumes(harn
     for k in range(4):  # the campaign's four bombs; each would decode to 2.7 GB
         stamp = T0 + k * PERIOD_NS
         h.publish_frame(k, replace={'cam_back': jpeg_bomb(h, 'cam_back', stamp)})
-    h.wait_for(lambda: fault_count(h, 'fault/size/cam_back') >= 1, 'size fault')
+    h.wait_for(lambda: h.fault_count('fault/size/cam_back') >= 1, 'size fault')
     h.wait_output(h.publish_frame(4), timeout_s=30.0)
     assert peak_rss_bytes() - peak_before < 1.5 * GIB
-    assert fault_count(h, 'fault/decode/cam_back') == 0
+    assert h.fault_count('fault/decode/cam_back') == 0
     h.wait_for(lambda: any(v not in (None, '0') for v in
-                           diagnostics_value(h, 'inputs', 'fault/size/cam_back')),
+                           h.diagnostics_values('inputs', 'fault/size/cam_back')),
                'size fault on /diagnostics')
 
 
@@ -83,7 +64,7 @@ def test_camera_info_claiming_a_bomb_size_is_refused(harness):
     h = harness
     h.publish_info('cam_back', width=30000, height=30000,
                    k=np.array([[20000.0, 0, 15000], [0, 20000.0, 15000], [0, 0, 1]]))
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 1, 'camera_info fault')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_back') == 1, 'camera_info fault')
     h.publish_info('cam_back')
     h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
     h.wait_output(h.publish_frame(0))
@@ -95,13 +76,13 @@ def test_future_stamps_are_dropped_counted_and_output_resumes(harness):
     for i in range(4):  # the campaign: four cam_back images stamped 100 s ahead
         h.image_pubs['cam_back'].publish(
             h.image_msg('cam_back', T0 + 100 * S + i * PERIOD_NS))
-    h.wait_for(lambda: fault_count(h, 'fault/stamp/cam_back') == 4, 'future stamps counted')
+    h.wait_for(lambda: h.fault_count('fault/stamp/cam_back') == 4, 'future stamps counted')
     reason = h.node.health().last_failure
     assert reason.startswith('cam_back message') and 'leads the other cameras' in reason
     for k in (1, 2):
         h.wait_output(h.publish_frame(k))
-    assert fault_count(h, 'fault/stamp/cam_front') == 0
-    h.wait_for(lambda: '4' in diagnostics_value(h, 'inputs', 'fault/stamp/cam_back'),
+    assert h.fault_count('fault/stamp/cam_front') == 0
+    h.wait_for(lambda: '4' in h.diagnostics_values('inputs', 'fault/stamp/cam_back'),
                'future stamps on /diagnostics')
 
 
@@ -110,7 +91,7 @@ def test_zero_stamp_is_a_bad_stamp_of_cam_back_not_waiting_for_cam_front(harness
     h.wait_output(h.publish_frame(0))
     h.image_pubs['cam_front'].publish(h.image_msg('cam_front', T0 + PERIOD_NS))
     h.image_pubs['cam_back'].publish(h.image_msg('cam_back', 0))
-    h.wait_for(lambda: fault_count(h, 'fault/stamp/cam_back') == 1, 'bad stamp counted')
+    h.wait_for(lambda: h.fault_count('fault/stamp/cam_back') == 1, 'bad stamp counted')
     # Not "waiting for cam_front": its image is kept, cam_back's is the one missing.
     h.wait_for(lambda: h.node.health().waiting_for == ('cam_back',), 'waiting for cam_back')
     health = h.node.health()
@@ -128,38 +109,32 @@ def test_zero_stamp_is_a_bad_stamp_of_cam_back_not_waiting_for_cam_front(harness
 def test_absurd_camera_info_is_refused_naming_the_camera(harness, k, value, fragment):
     h = harness
     h.publish_info('cam_back', k=k)
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 1, f'{value} refused')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_back') == 1, f'{value} refused')
     assert not h.has_camera_info('cam_back')
     h.publish_frame(0)
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') == 2, 'set skipped')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_back') == 2, 'set skipped')
     reason = h.node._assembler._intrinsics['cam_back']
     assert fragment in reason
-    assert fault_count(h, 'fault/inference') == 0  # refused before the model, never "camera 1"
+    assert h.fault_count('fault/inference') == 0  # refused before the model, never "camera 1"
     h.publish_info('cam_back')
     h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
     h.wait_output(h.publish_frame(1))
 
 
 def test_absurd_tf_static_translation_is_refused():
-    h = Harness(FakePredictor())
-    try:
+    with Harness(FakePredictor()) as h:
         for cam in CAMS:
             h.publish_info(cam)
         h.publish_tf(cameras=('cam_front',))
-        stamped = matrix_to_transform_stamped(np.eye(4), 'base_link', 'cam_back_optical', T0,
-                                              h.types)
-        stamped.transform.translation.x = 1e300
-        h.tf_pub.publish(transforms_to_tf_message([stamped], h.types))
-        h.wait_for(lambda: fault_count(h, 'fault/tf_static') == 1, 'tf_static fault')
+        h.publish_bad_tf('cam_back', 1e300)
+        h.wait_for(lambda: h.fault_count('fault/tf_static') == 1, 'tf_static fault')
         assert 'cam_back_optical' not in h.node._tf.frames
         h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
-        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
+        h.wait_for(lambda: h.fault_count('fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
         h.wait_for(lambda: 'cam_back_optical' in h.node._tf.frames, 'good tf')
         h.wait_output(h.publish_frame(1))
-    finally:
-        h.close()
 
 
 def subscription_reliability(h, topic):
@@ -170,14 +145,10 @@ def subscription_reliability(h, topic):
 
 def test_input_qos_default_sensor_data_and_reliable_option():
     topic = f'/cameras/{CAMS[0]}/image_rect/compressed'
-    h = Harness(FakePredictor())
-    try:
+    with Harness(FakePredictor()) as h:
         h.wait_for(lambda: subscription_reliability(h, topic), 'subscription info')
         assert subscription_reliability(h, topic) == [ReliabilityPolicy.BEST_EFFORT]
-    finally:
-        h.close()
-    h = Harness(FakePredictor(), params={'input.qos': 'reliable'})
-    try:
+    with Harness(FakePredictor(), params={'input.qos': 'reliable'}) as h:
         h.wait_for(lambda: subscription_reliability(h, topic), 'subscription info')
         assert subscription_reliability(h, topic) == [ReliabilityPolicy.RELIABLE]
         h.setup_calibration()
@@ -190,20 +161,18 @@ def test_input_qos_default_sensor_data_and_reliable_option():
         best_effort = h.peer.create_publisher(
             h.types.msg('sensor_msgs/msg/CompressedImage'), topic,
             QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
-        h.wait_for(lambda: fault_count(h, f'fault/qos/{CAMS[0]}') >= 1, 'incompatible QoS')
+        h.wait_for(lambda: h.fault_count(f'fault/qos/{CAMS[0]}') >= 1, 'incompatible QoS')
         h.peer.destroy_publisher(best_effort)
-    finally:
-        h.close()
 
 
 def test_two_nodes_with_the_same_name_warn(harness):
     h = harness
-    h.wait_for(lambda: '1' in diagnostics_value(h, 'inference', 'same_name_nodes'),
+    h.wait_for(lambda: '1' in h.diagnostics_values('inference', 'same_name_nodes'),
                'one node')
     twin = Node('insmapper_node', context=h.context)
     try:
         h.wait_for(lambda: h.node.health().same_name_nodes == 2, 'twin noticed', 30.0)
-        h.wait_for(lambda: any(s.name.endswith('inference') and s.level == b'\x01'
+        h.wait_for(lambda: any(s.name.endswith('inference') and s.level == WARN
                                and 'share this name' in s.message
                                for d in list(h.diagnostics) for s in d.status),
                    'WARN on /diagnostics')
@@ -218,12 +187,9 @@ def test_reliable_input_receives_every_large_raw_image():
     from msg_conversions.image import rgb_to_image_msg
 
     width, height, frames = 640, 544, 6
-    h = Harness(FakePredictor(), params={'image_transport': 'raw', 'input.qos': 'reliable'})
-    try:
+    with Harness(FakePredictor(), params={'image_transport': 'raw', 'input.qos': 'reliable'}) as h:
         h.publish_tf()
-        for cam in CAMS:
-            h.publish_info(cam, width=width, height=height)
-        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_infos(width, height)
         rgb = np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
         stamps = []
         for k in range(frames):  # published back to back, without waiting for outputs
@@ -235,5 +201,3 @@ def test_reliable_input_receives_every_large_raw_image():
                    'every image received', timeout_s=60.0)
         h.wait_output(stamps[-1], timeout_s=30.0)
         assert h.node.health().sets_formed == frames
-    finally:
-        h.close()

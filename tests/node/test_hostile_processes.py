@@ -3,7 +3,6 @@ double SIGINT while the model runs, and a checkpoint of NaN weights."""
 
 import dataclasses
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -17,30 +16,16 @@ pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run 
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
 from node_bags import CAMS, make_bag  # noqa: E402
+from node_harness import TINY_MODEL, start_node  # noqa: E402
+from node_harness import write_params as write_params_file  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
-TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
 
 
-@pytest.fixture
-def ros_env():
-    return dict(os.environ, ROS_DOMAIN_ID=str(random.randint(1, 99)),
-                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', OMP_NUM_THREADS='1',
-                PYTHONUNBUFFERED='1')
-
-
-def write_params(path: Path, **values) -> Path:
-    lines = ['/**:', '  ros__parameters:', f'    cameras: [{", ".join(CAMS)}]',
-             '    model.device: cpu', '    model.threads: 1', '    diagnostics.period_s: 0.3']
-    lines += [f"    {key}: '{value}'" for key, value in values.items()]
-    path.write_text('\n'.join(lines) + '\n')
-    return path
-
-
-def start_node(env, params: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
-         str(params)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def write_params(path: Path, **values: str) -> Path:
+    """Both cameras on one CPU thread with ``values`` (strings), the node's defaults otherwise."""
+    return write_params_file(path, {'cameras': list(CAMS), 'model.device': 'cpu',
+                                    'model.threads': 1, 'diagnostics.period_s': 0.3, **values})
 
 
 class LogReader:

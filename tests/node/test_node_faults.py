@@ -9,35 +9,21 @@ import pytest
 pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run setup.sh')
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
-from node_harness import CAMS, PERIOD_NS, T0, FakePredictor, Harness  # noqa: E402
+from node_harness import (  # noqa: E402
+    CAMS,
+    OK,
+    PERIOD_NS,
+    T0,
+    WARN,
+    FakePredictor,
+    Harness,
+)
 
 from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.image import encoded_to_compressed_msg, rgb_to_image_msg  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
-from msg_conversions.transform import (  # noqa: E402
-    matrix_to_transform_stamped,
-    transforms_to_tf_message,
-)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
-OK, WARN = b'\x00', b'\x01'  # DiagnosticStatus levels as rclpy holds them
-
-
-@pytest.fixture
-def harness():
-    h = Harness(FakePredictor())
-    h.setup_calibration()
-    yield h
-    h.close()
-
-
-def fault_count(h, key):
-    return h.node.health().faults.get(key, 0)
-
-
-def assert_resumes(h, k):
-    stamp = h.publish_frame(k)
-    h.wait_output(stamp)
 
 
 def test_every_set_yields_one_output_with_its_stamp_and_markers_agree(harness):
@@ -60,23 +46,22 @@ def test_every_set_yields_one_output_with_its_stamp_and_markers_agree(harness):
             assert strip.ns == element.class_name
             got = np.array([[p.x, p.y] for p in strip.points])
             np.testing.assert_allclose(got, element.points_m, atol=1e-5)
-    h.wait_for(lambda: any(s.name == 'insmapper_node: inference' and
-                           values_of(s).get('outputs') == '4'
-                           for d in h.diagnostics for s in d.status), 'diagnostics')
+    h.wait_for(lambda: '4' in h.diagnostics_values('insmapper_node: inference', 'outputs'),
+               'diagnostics')
 
 
 def test_corrupt_jpeg_is_counted_and_output_resumes(harness):
     h = harness
     bad = encoded_to_compressed_msg(b'\xff\xd8\xff garbage', h.types, T0, 'cam_back_optical')
     h.publish_frame(0, replace={'cam_back': bad})
-    h.wait_for(lambda: fault_count(h, 'fault/decode/cam_back') == 1, 'decode fault')
+    h.wait_for(lambda: h.fault_count('fault/decode/cam_back') == 1, 'decode fault')
     assert h.output_stamps() == []
     h.wait_for(lambda: any(values_of(s).get('fault/decode/cam_back') == '1'
                            for d in h.diagnostics for s in d.status), 'fault in diagnostics')
     h.wait_for(lambda: any(s.name.endswith('inputs') and s.level == WARN
                            and 'fault/decode/cam_back' in s.message
                            for d in h.diagnostics for s in d.status), 'WARN naming the fault')
-    assert_resumes(h, 1)
+    h.assert_resumes(1)
     seen = len(h.diagnostics)
     h.wait_for(lambda: any(s.name.endswith('inputs') and s.level == OK
                            for d in h.diagnostics[seen:] for s in d.status), 'OK again')
@@ -89,36 +74,31 @@ def test_wrong_encoding_is_counted_and_output_resumes(harness):
     bad = encoded_to_compressed_msg(bytes(raw.data[:100]), h.types, T0, 'cam_front_optical')
     bad.format = 'bayer_rggb8; tiff compressed'
     h.publish_frame(0, replace={'cam_front': bad})
-    h.wait_for(lambda: fault_count(h, 'fault/decode/cam_front') == 1, 'decode fault')
-    assert_resumes(h, 1)
+    h.wait_for(lambda: h.fault_count('fault/decode/cam_front') == 1, 'decode fault')
+    h.assert_resumes(1)
 
 
 def test_missing_camera_info_then_recovers(harness):
     h = harness
     h.publish_info('cam_back', k=np.full((3, 3), np.nan))  # invalid replaces the valid one
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') >= 1, 'invalid info')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_back') >= 1, 'invalid info')
     h.publish_frame(0)
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_back') >= 2, 'set skipped')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_back') >= 2, 'set skipped')
     assert h.output_stamps() == []
     h.publish_info('cam_back')
     h.wait_for(lambda: h.has_camera_info('cam_back'), 'good info')
-    assert_resumes(h, 1)
+    h.assert_resumes(1)
 
 
 def test_missing_transform_then_recovers():
-    h = Harness(FakePredictor())
-    try:
+    with Harness(FakePredictor()) as h:
         h.publish_tf(cameras=('cam_front',))
-        for cam in CAMS:
-            h.publish_info(cam)
-        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_infos()
         h.publish_frame(0)
-        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
+        h.wait_for(lambda: h.fault_count('fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
         h.wait_for(lambda: 'cam_back_optical' in h.node._tf.frames, 'tf')
-        assert_resumes(h, 1)
-    finally:
-        h.close()
+        h.assert_resumes(1)
 
 
 def test_silent_camera_is_named_and_output_resumes(harness):
@@ -126,11 +106,10 @@ def test_silent_camera_is_named_and_output_resumes(harness):
     for k in range(3):
         h.publish_frame(k, skip=('cam_back',))
     h.wait_for(lambda: h.node.health().waiting_for == ('cam_back',), 'waiting_for cam_back')
-    h.wait_for(lambda: any(s.name == 'insmapper_node: synchronisation'
-                           and values_of(s).get('waiting_for') == 'cam_back'
-                           for d in h.diagnostics for s in d.status), 'sync diagnostics')
+    h.wait_for(lambda: 'cam_back' in h.diagnostics_values('insmapper_node: synchronisation',
+                                                          'waiting_for'), 'sync diagnostics')
     assert h.output_stamps() == []
-    assert_resumes(h, 3)
+    h.assert_resumes(3)
     h.wait_for(lambda: h.node.health().sets_failed == 3, 'failed sets counted')
     assert 'cam_back' in h.node.health().last_failure
 
@@ -139,22 +118,21 @@ def test_mis_sized_image_is_counted_and_output_resumes(harness):
     h = harness
     big = h.image_msg('cam_front', T0, width=40, height=24)
     h.publish_frame(0, replace={'cam_front': big})
-    h.wait_for(lambda: fault_count(h, 'fault/size/cam_front') == 1, 'size fault')
-    assert_resumes(h, 1)
+    h.wait_for(lambda: h.fault_count('fault/size/cam_front') == 1, 'size fault')
+    h.assert_resumes(1)
 
 
 def test_nan_calibration_is_counted_and_output_resumes(harness):
     h = harness
     h.publish_info('cam_front', k=np.array([[20.0, 0, 16], [0, 20.0, 12], [0, 0, np.inf]]))
-    h.wait_for(lambda: fault_count(h, 'fault/camera_info/cam_front') == 1, 'nan info')
+    h.wait_for(lambda: h.fault_count('fault/camera_info/cam_front') == 1, 'nan info')
     h.publish_info('cam_front')
     h.wait_for(lambda: h.has_camera_info('cam_front'), 'good info')
-    assert_resumes(h, 0)
+    h.assert_resumes(0)
 
 
 def test_raw_transport_wrong_encoding_then_bgr8():
-    h = Harness(FakePredictor(), params={'image_transport': 'raw'})
-    try:
+    with Harness(FakePredictor(), params={'image_transport': 'raw'}) as h:
         h.setup_calibration()
 
         def raw_frame(k, encoding):
@@ -165,17 +143,14 @@ def test_raw_transport_wrong_encoding_then_bgr8():
         bad = raw_frame(0, 'bgr8')
         bad['cam_front'].encoding = '16UC1'  # 2 bytes per pixel: neither supported nor sized
         h.publish_frame(0, replace=bad)
-        h.wait_for(lambda: fault_count(h, 'fault/decode/cam_front') == 1, 'encoding fault')
+        h.wait_for(lambda: h.fault_count('fault/decode/cam_front') == 1, 'encoding fault')
         stamp = h.publish_frame(1, replace=raw_frame(1, 'bgr8'))
         h.wait_output(stamp)
-    finally:
-        h.close()
 
 
 def test_overload_drops_are_counted_and_published_sets_are_newest():
     predictor = FakePredictor(delay_s=0.3)
-    h = Harness(predictor)
-    try:
+    with Harness(predictor) as h:
         h.setup_calibration()
         stamps = []
         for k in range(12):  # 50 Hz, far faster than 0.3 s per set
@@ -194,8 +169,6 @@ def test_overload_drops_are_counted_and_published_sets_are_newest():
         assert health.outputs == len(out)
         h.wait_for(lambda: any(values_of(st).get('sets_dropped') == str(health.sets_dropped)
                                for d in h.diagnostics for st in d.status), 'drops in diagnostics')
-    finally:
-        h.close()
 
 
 def test_live_parameter_change_and_refusals(harness):
@@ -213,24 +186,18 @@ def test_live_parameter_change_and_refusals(harness):
 
 
 def test_nan_transform_is_refused_counted_and_named():
-    h = Harness(FakePredictor())
-    try:
+    with Harness(FakePredictor()) as h:
         for cam in CAMS:
             h.publish_info(cam)
         h.publish_tf(cameras=('cam_front',))
-        stamped = matrix_to_transform_stamped(np.eye(4), 'base_link', 'cam_back_optical', T0,
-                                              h.types)
-        stamped.transform.translation.x = float('nan')
-        h.tf_pub.publish(transforms_to_tf_message([stamped], h.types))
-        h.wait_for(lambda: fault_count(h, 'fault/tf_static') == 1, 'tf_static fault')
+        h.publish_bad_tf('cam_back', float('nan'))
+        h.wait_for(lambda: h.fault_count('fault/tf_static') == 1, 'tf_static fault')
         h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
         h.publish_frame(0)
-        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'transform fault')
+        h.wait_for(lambda: h.fault_count('fault/transform/cam_back') == 1, 'transform fault')
         h.publish_tf(cameras=('cam_back',))
         h.wait_for(lambda: 'cam_back_optical' in h.node._tf.frames, 'good tf')
-        assert_resumes(h, 1)
-    finally:
-        h.close()
+        h.assert_resumes(1)
 
 
 def test_calibration_from_file_without_tf(tmp_path):
@@ -238,34 +205,23 @@ def test_calibration_from_file_without_tf(tmp_path):
     rig.write_text('frame_id: base_link\ncameras:\n'
                    '  cam_front:\n    translation: [1.0, 0.0, 1.5]\n'
                    '    rotation_wxyz: [0.5, -0.5, 0.5, -0.5]\n')
-    h = Harness(FakePredictor(), params={'calibration.source': 'file',
-                                         'calibration.file': str(rig)})
-    try:
+    with Harness(FakePredictor(), params={'calibration.source': 'file',
+                                          'calibration.file': str(rig)}) as h:
         assert h.peer.count_subscribers('/tf_static') == 0
-        for cam in CAMS:
-            h.publish_info(cam)
-        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
+        h.publish_infos()
         h.publish_frame(0)
-        h.wait_for(lambda: fault_count(h, 'fault/transform/cam_back') == 1, 'cam_back not in file')
-        assert fault_count(h, 'fault/transform/cam_front') == 0
-    finally:
-        h.close()
+        h.wait_for(lambda: h.fault_count('fault/transform/cam_back') == 1, 'cam_back not in file')
+        assert h.fault_count('fault/transform/cam_front') == 0
     rig.write_text(rig.read_text() + '  cam_back:\n    translation: [-1.0, 0.0, 1.5]\n'
                    '    rotation_wxyz: [0.5, -0.5, -0.5, 0.5]\n')
-    h = Harness(FakePredictor(), params={'calibration.source': 'file',
-                                         'calibration.file': str(rig)})
-    try:
-        for cam in CAMS:
-            h.publish_info(cam)
-        h.wait_for(lambda: all(h.has_camera_info(c) for c in CAMS), 'info')
-        assert_resumes(h, 0)
-    finally:
-        h.close()
+    with Harness(FakePredictor(), params={'calibration.source': 'file',
+                                          'calibration.file': str(rig)}) as h:
+        h.publish_infos()
+        h.assert_resumes(0)
 
 
 def test_clock_jumping_back_restarts_synchronisation():
-    h = Harness(FakePredictor(), params={'use_sim_time': True})
-    try:
+    with Harness(FakePredictor(), params={'use_sim_time': True}) as h:
         clock_type = h.types.msg('rosgraph_msgs/msg/Clock')
         clock_pub = h.peer.create_publisher(clock_type, '/clock', 10)
         h.wait_for(lambda: clock_pub.get_subscription_count() > 0, 'clock subscriber')
@@ -281,11 +237,9 @@ def test_clock_jumping_back_restarts_synchronisation():
         for k in (0, 1):
             h.wait_output(h.publish_frame(k))
         publish_clock(T0)  # the bag starts over
-        h.wait_for(lambda: fault_count(h, 'sync/time_jump') == 1, 'jump noticed')
+        h.wait_for(lambda: h.fault_count('sync/time_jump') == 1, 'jump noticed')
         again = h.publish_frame(0)
         h.wait_for(lambda: h.output_stamps().count(again) == 2, 'set 0 again after the jump')
-    finally:
-        h.close()
 
 
 def test_parameter_types_are_checked_by_the_validator():
@@ -296,13 +250,11 @@ def test_parameter_types_are_checked_by_the_validator():
     from insmapper_ros.node.errors import NodeStartError
     from insmapper_ros.node.node import InsMapperNode
 
-    h = Harness(FakePredictor(), params={'output.score_threshold': 0, 'diagnostics.period_s': 1})
-    try:
+    with Harness(FakePredictor(),
+                 params={'output.score_threshold': 0, 'diagnostics.period_s': 1}) as h:
         assert h.node._params.output_score_threshold == 0.0
         refused = h.node.set_parameters([Parameter('output.max_elements', value='ten')])[0]
         assert not refused.successful and 'output.max_elements must be int' in refused.reason
-    finally:
-        h.close()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=random.randint(1, 99))
     try:

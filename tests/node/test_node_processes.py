@@ -4,8 +4,6 @@ The node runs a tiny fresh-weights model (tests/node/tiny_model.yaml) on the CPU
 """
 
 import dataclasses
-import os
-import random
 import signal
 import subprocess
 import sys
@@ -19,59 +17,25 @@ pytest.importorskip('insmapper_msgs.msg', reason='insmapper_msgs not built: run 
 pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: run setup.sh')
 
 from node_bags import CAMS, frame_stamps, make_bag  # noqa: E402
+from node_harness import TINY_MODEL, start_node, stop  # noqa: E402
+from node_harness import write_params as write_params_file  # noqa: E402
 
 from insmapper_ros.bags import iter_messages  # noqa: E402
+from insmapper_ros.node.diagnostics import values_of  # noqa: E402
 from msg_conversions.map_elements import msg_to_elements  # noqa: E402
 from msg_conversions.time import stamp_to_ns  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
-TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
 FRAMES = 5
 
 
-@pytest.fixture
-def ros_env():
-    return dict(os.environ, ROS_DOMAIN_ID=str(random.randint(1, 99)),
-                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', OMP_NUM_THREADS='1',
-                PYTHONUNBUFFERED='1')
-
-
 def write_params(path: Path, **overrides) -> Path:
-    params = {'cameras': list(CAMS), 'model.preset': str(TINY_MODEL), 'model.device': 'cpu',
-              'output.score_threshold': 0.0, 'output.max_elements': 5,
-              'diagnostics.period_s': 0.3, 'use_sim_time': True, **overrides}
-    lines = ['/**:', '  ros__parameters:']
-    for key, value in params.items():
-        if isinstance(value, bool):
-            text = 'true' if value else 'false'
-        elif isinstance(value, list):
-            text = '[' + ', '.join(value) + ']'
-        elif isinstance(value, str):
-            text = f"'{value}'"
-        else:
-            text = repr(value)
-        lines.append(f'    {key}: {text}')
-    path.write_text('\n'.join(lines) + '\n')
-    return path
-
-
-def start_node(env, params_file: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
-         str(params_file)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout_s: float = 30.0) -> tuple[int, str]:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-        raise AssertionError(f'process ignored {sig!r}:\n{out}') from None
-    return proc.returncode, out
+    """The tiny fresh-weights model on sim time, every score kept, with ``overrides``."""
+    return write_params_file(path, {
+        'cameras': list(CAMS), 'model.preset': str(TINY_MODEL), 'model.device': 'cpu',
+        'output.score_threshold': 0.0, 'output.max_elements': 5, 'diagnostics.period_s': 0.3,
+        'use_sim_time': True, **overrides})
 
 
 def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
@@ -113,7 +77,7 @@ def test_lockstep_replay_yields_one_output_per_set_in_order(tmp_path, ros_env):
     assert {'insmapper_node: synchronisation', 'insmapper_node: inputs',
             'insmapper_node: inference'} <= names
     inference = [s for d in diagnostics for s in d.status if s.name.endswith('inference')]
-    values = {kv.key: kv.value for kv in inference[-1].values}
+    values = values_of(inference[-1])
     assert values['model_device'] == 'cpu'
     assert 'FRESH WEIGHTS' in values['model']
 

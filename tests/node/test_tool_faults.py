@@ -6,8 +6,6 @@ bad checkpoint, a truncated bag and a bag without ground truth, each next to an 
 ``--out`` that must survive.
 """
 
-import os
-import random
 import signal
 import subprocess
 import sys
@@ -27,13 +25,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 ROOT = Path(__file__).resolve().parents[2]
 TINY_MODEL = Path(__file__).with_name('tiny_model.yaml')
 SAMPLE_BAG = ROOT / 'bags' / 'sample_nuscenes'
-
-
-@pytest.fixture
-def ros_env():
-    return dict(os.environ, ROS_DOMAIN_ID=str(random.randint(1, 99)),
-                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', OMP_NUM_THREADS='1',
-                PYTHONUNBUFFERED='1')
 
 
 def _insmapper(args, env, timeout_s=300):
