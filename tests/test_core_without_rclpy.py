@@ -1,7 +1,9 @@
 """The ROS-free core imports without rclpy.
 
-The core is everything in insmapper_ros but insmapper_ros.node, and msg_conversions (which
-builds messages for rclpy or rosbags, whichever is asked for).
+The core is everything in insmapper_ros but the rclpy shell, and msg_conversions (which builds
+messages for rclpy or rosbags, whichever is asked for). The shell is the four modules of
+insmapper_ros.node in :data:`RCLPY_SHELL`; every other module of the node package (its
+parameter, diagnostics, calibration and loader tables) must import without ROS too.
 """
 
 import subprocess
@@ -10,6 +12,7 @@ import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+RCLPY_SHELL = ('node', 'main', 'replay', 'record')
 
 # A meta-path hook makes every ROS 2 runtime module unimportable, as in a Python without ROS.
 SCRIPT = textwrap.dedent('''
@@ -34,8 +37,9 @@ SCRIPT = textwrap.dedent('''
     names = []
     walk = [*pkgutil.walk_packages(insmapper_ros.__path__, 'insmapper_ros.'),
             *pkgutil.walk_packages(msg_conversions.__path__, 'msg_conversions.')]
+    shell = {f'insmapper_ros.node.{m}' for m in sys.argv[1:]}  # RCLPY_SHELL
     for info in walk:
-        if info.name == 'insmapper_ros.node' or info.name.startswith('insmapper_ros.node.'):
+        if info.name in shell:
             continue
         importlib.import_module(info.name)
         names.append(info.name)
@@ -46,7 +50,7 @@ SCRIPT = textwrap.dedent('''
 
 
 def test_core_imports_without_rclpy():
-    result = subprocess.run([sys.executable, '-c', SCRIPT], cwd=ROOT, capture_output=True,
-                            text=True, timeout=300)
+    result = subprocess.run([sys.executable, '-c', SCRIPT, *RCLPY_SHELL], cwd=ROOT,
+                            capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'leaked: []' in result.stdout

@@ -47,7 +47,13 @@ from insmapper_ros.node.calibration import load_extrinsics_file
 from insmapper_ros.node.diagnostics import HealthSnapshot, build_entries, entries_to_msg
 from insmapper_ros.node.errors import NodeStartError
 from insmapper_ros.node.model_loader import LoadedPredictor, load_predictor
-from insmapper_ros.node.params import PARAMETERS, NodeParams, bev_frame_pose, validate
+from insmapper_ros.node.params import (
+    PARAMETERS,
+    NodeParams,
+    bev_frame_pose,
+    typed_value,
+    validate,
+)
 from insmapper_ros.online.can_bus import ImuReading, OdometryReading, build_can_bus
 from insmapper_ros.online.frame import FrameAssembler, FrameFaults, FrameInputs
 from insmapper_ros.online.stats import Counters, LatencyStats, RateMeter
@@ -249,11 +255,9 @@ class InsMapperNode(Node):
         reason = validate(changes, running=self._running)
         if reason is not None:
             return SetParametersResult(successful=False, reason=reason)
-        updates = {name.replace('.', '_'): value for name, value in changes.items()
-                   if name.startswith('output.')}
+        updates = {name.replace('.', '_'): typed_value(name, value)
+                   for name, value in changes.items() if name.startswith('output.')}
         if updates:
-            if 'output_score_threshold' in updates:
-                updates['output_score_threshold'] = float(updates['output_score_threshold'])
             self._params = dataclasses.replace(self._params, **updates)
         return SetParametersResult(successful=True)
 

@@ -113,14 +113,25 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 
 
+def typed_value(name: str, value: Any) -> Any:
+    """``value`` of a known parameter ``name`` as the type of its default.
+
+    An int given for a float parameter (a YAML ``0`` for ``0.0``) becomes that float; every other
+    value is returned as it is.
+    """
+    if (isinstance(SPECS[name].default, float) and isinstance(value, int)
+            and not isinstance(value, bool)):
+        return float(value)
+    return value
+
+
 def _check_value(name: str, value: Any) -> str | None:
     """The reason ``value`` is invalid for ``name``, or None."""
     spec = SPECS.get(name)
     if spec is None:
         return f'unknown parameter {name!r}'
     expected = type(spec.default)
-    if expected is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
+    value = typed_value(name, value)
     if expected is list:
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             return f'{name} must be a list of strings, got {value!r}'
@@ -265,14 +276,9 @@ class NodeParams:
         if not merged['sync.max_lead_s'] > merged['sync.slop_s']:
             raise ConfigError(f"sync.max_lead_s ({merged['sync.max_lead_s']!r}) must be greater "
                               f"than sync.slop_s ({merged['sync.slop_s']!r})")
-        kwargs = {name.replace('.', '_'): value for name, value in merged.items()
-                  if name in SPECS}
+        kwargs = {name.replace('.', '_'): typed_value(name, value)
+                  for name, value in merged.items() if name in SPECS}
         kwargs['cameras'] = tuple(kwargs['cameras'])
-        kwargs['sync_slop_s'] = float(kwargs['sync_slop_s'])
-        kwargs['sync_max_lead_s'] = float(kwargs['sync_max_lead_s'])
-        kwargs['output_score_threshold'] = float(kwargs['output_score_threshold'])
-        kwargs['diagnostics_period_s'] = float(kwargs['diagnostics_period_s'])
-        kwargs['can_bus_max_age_s'] = float(kwargs['can_bus_max_age_s'])
         return cls(**kwargs)
 
     def image_topic(self, camera: str) -> str:

@@ -21,7 +21,7 @@ from msg_conversions.types import rclpy_types
 STAMP_NS = 1_600_000_000_250_000_000
 
 
-def test_image() -> np.ndarray:
+def pattern_image() -> np.ndarray:
     """A deterministic PNG-exact test pattern."""
     y, x = np.mgrid[0:48, 0:64]
     return np.stack([x * 4, y * 5, (x + y) * 2], axis=-1).astype(np.uint8)
@@ -38,7 +38,7 @@ def publish() -> None:
     image_pub = node.create_publisher(CompressedImage, 'peer/image/compressed', 5)
     element = MapElement(2, np.array([[0.0, 1.0], [2.5, -3.0], [10.0, 4.0]]), 0.75)
     map_msg = elements_to_msg([element], types, STAMP_NS, 'base_link', 4.0)
-    image_msg = rgb_to_compressed_msg(test_image(), types, STAMP_NS, 'cam_front_optical', 'png')
+    image_msg = rgb_to_compressed_msg(pattern_image(), types, STAMP_NS, 'cam_front_optical', 'png')
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         map_pub.publish(map_msg)
@@ -63,7 +63,7 @@ def receive() -> None:
     def on_image(msg):
         rgb = image_msg_to_rgb(msg)
         got['image'] = {'stamp_ns': stamp_to_ns(msg.header.stamp),
-                        'equal': bool(np.array_equal(rgb, test_image()))}
+                        'equal': bool(np.array_equal(rgb, pattern_image()))}
 
     node.create_subscription(MapElementArray, 'peer/map_elements', on_map, 5)
     node.create_subscription(CompressedImage, 'peer/image/compressed', on_image,

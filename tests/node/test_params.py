@@ -4,7 +4,7 @@ import pytest
 import yaml
 
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.node.params import PARAMETERS, SPECS, NodeParams, validate
+from insmapper_ros.node.params import PARAMETERS, SPECS, NodeParams, typed_value, validate
 
 SHIPPED = Path(__file__).resolve().parents[2] / 'insmapper_ros' / 'config' / 'insmapper_node.yaml'
 
@@ -72,22 +72,20 @@ def test_int_accepted_for_float_and_raw_transport_topic():
     params = NodeParams.from_values({'sync.slop_s': 0, 'image_transport': 'raw'})
     assert params.sync_slop_s == 0.0 and isinstance(params.sync_slop_s, float)
     assert params.image_topic('cam_front') == '/cameras/cam_front/image_rect'
+    floats = [spec.name for spec in PARAMETERS if isinstance(spec.default, float)]
+    assert 'output.score_threshold' in floats
+    ints = {name: 1 for name in floats if name not in ('sync.slop_s', 'sync.max_lead_s')}
+    params = NodeParams.from_values(ints)
+    for name in ints:
+        value = getattr(params, name.replace('.', '_'))
+        assert value == 1.0 and isinstance(value, float), name
+    assert type(typed_value('output.max_elements', 3)) is int
+    assert typed_value('output.markers', True) is True
 
 
 def test_file_calibration_needs_a_file():
     with pytest.raises(ConfigError, match='calibration.file'):
         NodeParams.from_values({'calibration.source': 'file'})
-
-
-def test_ros_free_node_adapters_import_without_rclpy():
-    # The node's parameter, diagnostics, calibration and loader tables are ROS-free; the live
-    # pipeline (insmapper_ros.online) is covered by tests/test_core_without_rclpy.py.
-    import subprocess
-    import sys
-    modules = ['params', 'diagnostics', 'calibration', 'model_loader']
-    code = ('import sys; ' + '; '.join(f'import insmapper_ros.node.{m}' for m in modules)
-            + '; assert "rclpy" not in sys.modules, "rclpy imported"')
-    subprocess.run([sys.executable, '-c', code], check=True, timeout=120)
 
 
 def test_model_threads_is_validated():
