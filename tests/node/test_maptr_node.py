@@ -89,9 +89,8 @@ def test_bev_frame_parameter_is_validated_with_a_reason():
 
 def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
     predictor = MaptrLikePredictor()
-    h = Harness(predictor, {'model.bev_frame': 'lidar_top', 'can_bus.odometry_topic': '/odom',
-                            'can_bus.imu_topic': '/imu', 'output.score_threshold': 0.0})
-    try:
+    with Harness(predictor, {'model.bev_frame': 'lidar_top', 'can_bus.odometry_topic': '/odom',
+                             'can_bus.imu_topic': '/imu', 'output.score_threshold': 0.0}) as h:
         odometry_pub = h.peer.create_publisher(h.types.msg('nav_msgs/msg/Odometry'), '/odom', 10)
         imu_pub = h.peer.create_publisher(h.types.msg('sensor_msgs/msg/Imu'), '/imu', 10)
         h.setup_calibration()
@@ -133,15 +132,12 @@ def test_bev_frame_from_tf_and_can_bus_from_odometry_and_imu():
         assert not predictor.received[-1][1].any()
         h.wait_for(lambda: inference_values(h).get('can_bus') == 'zeros', 'can_bus zeros',
                    60.0)
-    finally:
-        h.close()
 
 
 def test_bev_frame_numbers_set_the_pose_and_models_without_can_bus_get_none():
     predictor = MaptrLikePredictor(can_bus=False)
-    h = Harness(predictor, {'model.bev_frame': '0.9 0.1 1.8 -88',
-                            'can_bus.odometry_topic': '/odom'})
-    try:
+    with Harness(predictor, {'model.bev_frame': '0.9 0.1 1.8 -88',
+                             'can_bus.odometry_topic': '/odom'}) as h:
         np.testing.assert_array_equal(predictor.base_from_bev, LIDAR)
         assert h.peer.count_publishers('/odom') == 0 and h.node.count_subscribers('/odom') == 0
         h.setup_calibration()
@@ -151,8 +147,6 @@ def test_bev_frame_numbers_set_the_pose_and_models_without_can_bus_get_none():
         h.wait_for(lambda: inference_values(h).get('bev_frame') == 'pose 0.9 0.1 1.8 -88',
                    'bev_frame on /diagnostics', 60.0)
         assert 'can_bus' not in inference_values(h)
-    finally:
-        h.close()
 
 
 def test_a_base_link_model_refuses_another_bev_frame():
