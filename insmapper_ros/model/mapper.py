@@ -50,7 +50,7 @@ from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.insmapper import InsMapper, build_model
 from insmapper_ros.model.maptr_encoder import single_frame_can_bus
-from insmapper_ros.model.outputs import LayerOutput, ModelOutput
+from insmapper_ros.model.outputs import ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of, postprocess
 from insmapper_ros.model.preprocess import preprocess_frame
 
@@ -344,11 +344,4 @@ class MapPredictor:
 
 
 def _to_float_cpu(output: ModelOutput) -> ModelOutput:
-    def conv(t: torch.Tensor) -> torch.Tensor:
-        return t.float().cpu()
-
-    return ModelOutput(
-        pred_logits=conv(output.pred_logits), pred_points=conv(output.pred_points),
-        aux_outputs=[LayerOutput(conv(a.pred_logits), conv(a.pred_points))
-                     for a in output.aux_outputs],
-        extras={k: conv(v) for k, v in output.extras.items()})
+    return output.map(lambda t: t.float().cpu())

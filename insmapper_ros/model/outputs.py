@@ -5,6 +5,7 @@ Shape letters: B batch, Q instances (N_I), P points per instance (n_p), K classe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -45,3 +46,10 @@ class ModelOutput(LayerOutput):
 
     aux_outputs: list[LayerOutput] = field(default_factory=list)
     extras: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> ModelOutput:
+        """A copy with ``fn`` applied to every tensor (e.g. ``lambda t: t.float()``)."""
+        return ModelOutput(fn(self.pred_logits), fn(self.pred_points),
+                           [LayerOutput(fn(a.pred_logits), fn(a.pred_points))
+                            for a in self.aux_outputs],
+                           {k: fn(v) for k, v in self.extras.items()})

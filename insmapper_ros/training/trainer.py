@@ -49,7 +49,7 @@ from insmapper_ros.model.checkpoint import save_checkpoint as save_model
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.mapper import cpu_has_fast_bf16
-from insmapper_ros.model.outputs import LayerOutput, ModelOutput
+from insmapper_ros.model.outputs import ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.training.augment import grid_mask
 from insmapper_ros.training.bev_seg import bev_seg_loss
@@ -128,10 +128,7 @@ class TrainResult:
 
 def _float_output(output: ModelOutput) -> ModelOutput:
     """Outputs in float32 so that the losses never run in reduced precision."""
-    return ModelOutput(output.pred_logits.float(), output.pred_points.float(),
-                       [LayerOutput(a.pred_logits.float(), a.pred_points.float())
-                        for a in output.aux_outputs],
-                       {k: v.float() for k, v in output.extras.items()})
+    return output.map(lambda t: t.float())
 
 
 def _autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:

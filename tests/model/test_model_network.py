@@ -156,3 +156,15 @@ def test_paper_preset_builds_with_the_paper_sizes():
     assert len(model.decoder.layers) == 6
     assert model.queries.point_embed.weight.shape == (50 * 20, 512)
     assert model.queries.instance_embed.weight.shape == (50, 512)
+
+
+def test_model_output_map_reaches_every_tensor():
+    from insmapper_ros.model.outputs import LayerOutput, ModelOutput
+
+    half = torch.zeros(1, 2, 3, dtype=torch.bfloat16)
+    out = ModelOutput(half, half[..., None], [LayerOutput(half, half)], {'bev_seg': half})
+    floated = out.map(lambda t: t.float() + 1)
+    tensors = [floated.pred_logits, floated.pred_points, floated.aux_outputs[0].pred_logits,
+               floated.aux_outputs[0].pred_points, floated.extras['bev_seg']]
+    assert all(t.dtype == torch.float32 and bool((t == 1).all()) for t in tensors)
+    assert floated.pred_points.shape == (1, 2, 3, 1) and out.pred_logits.dtype == torch.bfloat16
