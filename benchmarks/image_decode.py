@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from pathlib import Path
 
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 
@@ -33,7 +34,7 @@ from msg_conversions.image import (  # noqa: E402
     reduced_size,
 )
 
-BAG = 'bags/sample_nuscenes'
+BAG = Path(__file__).resolve().parents[1] / 'bags' / 'sample_nuscenes'
 CAMERAS = ('cam_front', 'cam_front_right', 'cam_front_left', 'cam_back', 'cam_back_left',
            'cam_back_right')
 
