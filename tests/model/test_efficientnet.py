@@ -69,6 +69,24 @@ def test_same_padding_matches_tensorflow(size, kernel, stride, groups):
     assert torch.allclose(out, manual, atol=1e-6)
 
 
+def test_asymmetric_same_padding_keeps_the_layout_and_the_gradient():
+    # the stride-2 pads are written in the input's memory format (the fast path is channels-last)
+    torch.manual_seed(0)
+    conv = SameConv2d(4, 4, 3, 2, groups=4, bias=False)
+    x = torch.randn(2, 4, 12, 16)
+    reference = F.conv2d(F.pad(x, (0, 1, 0, 1)), conv.weight, None, 2, groups=4)
+    for layout in (torch.contiguous_format, torch.channels_last):
+        leaf = x.clone(memory_format=layout).requires_grad_(True)
+        out = conv(leaf)
+        torch.testing.assert_close(out, reference)
+        out.sum().backward()
+        expected = x.clone().requires_grad_(True)  # x itself never requires grad
+        F.conv2d(F.pad(expected, (0, 1, 0, 1)), conv.weight, None, 2, groups=4).sum().backward()
+        torch.testing.assert_close(leaf.grad, expected.grad)
+    assert conv(x.contiguous(memory_format=torch.channels_last)).is_contiguous(
+        memory_format=torch.channels_last)
+
+
 def test_frozen_stages_and_batch_statistics():
     free = EfficientNetLite0(16, frozen_stages=-1, norm_eval=False).train()
     assert all(p.requires_grad for p in free.parameters())
