@@ -34,8 +34,12 @@ class MessageTypes(Protocol):
     def msg(self, name: str) -> type:
         """Class of ``name``, e.g. ``'sensor_msgs/msg/CompressedImage'``."""
 
-    def make(self, name: str, **fields: Any) -> Any:
-        """Instance of ``name`` with ``fields`` set and every other field at its default."""
+    def make(self, msgtype: str, /, **fields: Any) -> Any:
+        """Instance of ``msgtype`` with ``fields`` set and every other field at its default.
+
+        ``msgtype`` is positional-only, so that a message field called ``name`` (e.g.
+        ``diagnostic_msgs/msg/DiagnosticStatus.name``) can be given as a keyword.
+        """
 
 
 class RclpyTypes:
@@ -51,9 +55,9 @@ class RclpyTypes:
         except (ImportError, AttributeError) as err:
             raise ConversionError(f'message type {name!r} is not importable: {err}') from err
 
-    def make(self, name: str, **fields: Any) -> Any:
+    def make(self, msgtype: str, /, **fields: Any) -> Any:
         """Construct; rclpy fills defaults itself."""
-        return self.msg(name)(**fields)
+        return self.msg(msgtype)(**fields)
 
 
 class RosbagsTypes:
@@ -72,16 +76,16 @@ class RosbagsTypes:
             raise ConversionError(f'message type {name!r} is not in the rosbags typestore'
                                   ) from err
 
-    def make(self, name: str, **fields: Any) -> Any:
+    def make(self, msgtype: str, /, **fields: Any) -> Any:
         """Construct with defaults for every field not given."""
-        cls = self.msg(name)
-        _, fielddefs = self.typestore.fielddefs[name]
+        cls = self.msg(msgtype)
+        _, fielddefs = self.typestore.fielddefs[msgtype]
         values = {}
         for field_name, desc in fielddefs:
             values[field_name] = (fields.pop(field_name) if field_name in fields
                                   else self._default(desc))
         if fields:
-            raise ConversionError(f'{name} has no fields {sorted(fields)}')
+            raise ConversionError(f'{msgtype} has no fields {sorted(fields)}')
         return cls(**values)
 
     def _default(self, desc: tuple) -> Any:

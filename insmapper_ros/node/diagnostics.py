@@ -168,10 +168,9 @@ def entries_to_msg(entries: list[DiagnosticEntry], types: Any, stamp_ns: int,
         values = [types.make('diagnostic_msgs/msg/KeyValue', key=k, value=v)
                   for k, v in entry.values]
         level = bytes([entry.level]) if types.backend == 'rclpy' else entry.level
-        status = types.make('diagnostic_msgs/msg/DiagnosticStatus', level=level,
-                            message=entry.message, hardware_id=hardware_id, values=values)
-        status.name = entry.name  # not a keyword: make() takes the type as ``name``
-        statuses.append(status)
+        statuses.append(types.make('diagnostic_msgs/msg/DiagnosticStatus', level=level,
+                                   name=entry.name, message=entry.message,
+                                   hardware_id=hardware_id, values=values))
     return types.make('diagnostic_msgs/msg/DiagnosticArray',
                       header=make_header(types, stamp_ns, ''), status=statuses)
 
