@@ -58,6 +58,11 @@ def _ground_truth_builder(dataroot: str, location: str):
 
 @functools.lru_cache(maxsize=4)
 def _cached_builder(dataroot: str, location: str, version: tuple | None):
+    """The builder of one map file, cached by all three arguments.
+
+    ``version`` (the file's mtime and size) is never read here: it is part of the cache key
+    only, so that a map file replaced on disk is loaded afresh.
+    """
     from insmapper_ros.data.ground_truth import GroundTruthBuilder
 
     return GroundTruthBuilder(load_nuscenes_map(dataroot, location))
