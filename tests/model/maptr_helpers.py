@@ -124,3 +124,33 @@ def imported_maptr_nano(path: Path | None = None):
     if path is not None:
         save_checkpoint(model, path)
     return model
+
+
+def max_diff(ours: torch.Tensor, theirs: np.ndarray) -> float:
+    """Largest absolute difference, in float64, between our tensor and MapTR's array."""
+    return float(np.abs(ours.numpy().astype(np.float64) - theirs.astype(np.float64)).max())
+
+
+def _maptr_instances(outputs: dict[str, np.ndarray]) -> np.ndarray:
+    """The query each of MapTR's results comes from (nearest de-normalised line)."""
+    last = outputs['last_pts_preds'][0].astype(np.float64) * [30.0, 60.0] - [15.0, 30.0]
+    dist = np.abs(last[None] - outputs['result_pts_3d'][:, None].astype(np.float64))
+    return dist.max((2, 3)).argmin(1)
+
+
+def assert_selections_match(pred, outputs: dict[str, np.ndarray], score_tol: float,
+                            point_m_tol: float) -> None:
+    """Our post-processed predictions select the same 50 (query, class) pairs as MapTR's
+    ``get_bboxes`` in ``outputs``, with scores within ``score_tol`` and points and boxes
+    within ``point_m_tol`` metres (the order among near-equal scores may differ)."""
+    theirs = {(int(q), int(k)): j for j, (q, k) in
+              enumerate(zip(_maptr_instances(outputs), outputs['result_labels_3d'],
+                            strict=True))}
+    ours = {(int(q), int(k)): j for j, (q, k) in
+            enumerate(zip(pred.instance, pred.labels_3d, strict=True))}
+    assert len(ours) == 50 and set(ours) == set(theirs)
+    mine = [ours[key] for key in theirs]
+    order = list(theirs.values())
+    assert max_diff(pred.scores_3d[mine], outputs['result_scores_3d'][order]) < score_tol
+    assert max_diff(pred.pts_3d[mine], outputs['result_pts_3d'][order]) < point_m_tol
+    assert max_diff(pred.boxes_3d[mine], outputs['result_boxes_3d'][order]) < point_m_tol

@@ -28,7 +28,13 @@ from insmapper_ros.model import load_model
 from insmapper_ros.model.gkt import MAPTR_MIN_DEPTH, project_points
 from insmapper_ros.model.import_maptr import import_maptr
 from insmapper_ros.model.maptr_parity import run_maptr
-from tests.model.maptr_helpers import fixture_dir, load_case, save_mmcv_checkpoint
+from tests.model.maptr_helpers import (
+    assert_selections_match,
+    fixture_dir,
+    load_case,
+    max_diff,
+    save_mmcv_checkpoint,
+)
 
 LOGIT_TOL = 2e-5
 POINT_NORM_TOL = 2e-5
@@ -51,9 +57,6 @@ def nano(tmp_path_factory):
     return load_model(out, expected_preset='maptr_nano')
 
 
-def _max_diff(ours: torch.Tensor, theirs: np.ndarray) -> float:
-    return float(np.abs(ours.numpy().astype(np.float64) - theirs.astype(np.float64)).max())
-
 
 @pytest.fixture(scope='module', params=[0, 1], ids=['case_0', 'case_1'])
 def case(request, nano):
@@ -68,23 +71,23 @@ def test_decoder_layers_match_maptr(case):
     _, outputs, result = case
     assert result.all_cls_scores.shape == outputs['all_cls_scores'].shape
     assert result.all_pts_preds.shape == outputs['all_pts_preds'].shape
-    assert _max_diff(result.all_cls_scores, outputs['all_cls_scores']) < LOGIT_TOL
-    assert _max_diff(result.all_pts_preds, outputs['all_pts_preds']) < POINT_NORM_TOL
-    assert _max_diff(result.all_bbox_preds, outputs['all_bbox_preds']) < POINT_NORM_TOL
+    assert max_diff(result.all_cls_scores, outputs['all_cls_scores']) < LOGIT_TOL
+    assert max_diff(result.all_pts_preds, outputs['all_pts_preds']) < POINT_NORM_TOL
+    assert max_diff(result.all_bbox_preds, outputs['all_bbox_preds']) < POINT_NORM_TOL
 
 
 def test_bev_embedding_and_features_match_maptr(case):
     _, outputs, result = case
     bev = result.bev_embed[0]
     if 'bev_embed' in outputs:
-        assert _max_diff(bev, outputs['bev_embed']) < BEV_TOL
+        assert max_diff(bev, outputs['bev_embed']) < BEV_TOL
     else:
-        assert _max_diff(bev[outputs['bev_embed_sub_index']], outputs['bev_embed_sub']) < BEV_TOL
+        assert max_diff(bev[outputs['bev_embed_sub_index']], outputs['bev_embed_sub']) < BEV_TOL
         sums = bev.double().sum(1)
-        assert _max_diff(sums, outputs['bev_embed_channel_sum']) < 256 * BEV_TOL
+        assert max_diff(sums, outputs['bev_embed_channel_sum']) < 256 * BEV_TOL
         sqsums = (bev.double() ** 2).sum(1)
-        assert _max_diff(sqsums, outputs['bev_embed_channel_sqsum']) < 0.05
-    assert _max_diff(result.img_feats[0], outputs['img_feats']) < FEAT_TOL
+        assert max_diff(sqsums, outputs['bev_embed_channel_sqsum']) < 0.05
+    assert max_diff(result.img_feats[0], outputs['img_feats']) < FEAT_TOL
 
 
 def test_projection_matches_maptr_point_sampling(case, nano):
@@ -95,30 +98,14 @@ def test_projection_matches_maptr_point_sampling(case, nano):
     uv_norm, valid = project_points(vt.pillar_points_m, lidar2img, (hp, wp), MAPTR_MIN_DEPTH)
     # ours (B, N, L, Z, 2) vs MapTR's (N, B, L, Z, 2)
     assert np.array_equal(valid.transpose(0, 1).numpy(), outputs['bev_mask'])
-    assert _max_diff(uv_norm.transpose(0, 1), outputs['reference_points_cam']) < 1e-6
+    assert max_diff(uv_norm.transpose(0, 1), outputs['reference_points_cam']) < 1e-6
 
-
-def _fixture_instances(outputs: dict[str, np.ndarray]) -> np.ndarray:
-    """The query each of MapTR's results comes from (nearest de-normalised line)."""
-    last = outputs['last_pts_preds'][0].astype(np.float64) * [30.0, 60.0] - [15.0, 30.0]
-    dist = np.abs(last[None] - outputs['result_pts_3d'][:, None].astype(np.float64))
-    return dist.max((2, 3)).argmin(1)
 
 
 def test_postprocessed_predictions_match_maptr(case):
     _, outputs, result = case
     pred = result.predictions[0]
-    theirs = {(int(q), int(k)): j for j, (q, k) in
-              enumerate(zip(_fixture_instances(outputs), outputs['result_labels_3d'],
-                            strict=True))}
-    ours = {(int(q), int(k)): j for j, (q, k) in
-            enumerate(zip(pred.instance, pred.labels_3d, strict=True))}
-    assert len(ours) == 50 and set(ours) == set(theirs)
-    mine = [ours[key] for key in theirs]
-    order = list(theirs.values())
-    assert _max_diff(pred.scores_3d[mine], outputs['result_scores_3d'][order]) < SCORE_TOL
-    assert _max_diff(pred.pts_3d[mine], outputs['result_pts_3d'][order]) < POINT_M_TOL
-    assert _max_diff(pred.boxes_3d[mine], outputs['result_boxes_3d'][order]) < POINT_M_TOL
+    assert_selections_match(pred, outputs, SCORE_TOL, POINT_M_TOL)
     assert bool((pred.scores_3d[:-1] >= pred.scores_3d[1:]).all())
 
 
@@ -129,4 +116,4 @@ def test_can_bus_reaches_the_bev_queries(nano):
     runs = [run_maptr(nano, torch.from_numpy(img), inputs['lidar2img'][None], (hp, wp), bus)
             for bus in (inputs['can_bus_raw'][None], np.zeros((1, 18)))]
     # zeroing it moves the BEV far beyond the parity tolerance: the parity test sees can_bus
-    assert _max_diff(runs[1].bev_embed, runs[0].bev_embed.numpy()) > 100 * BEV_TOL
+    assert max_diff(runs[1].bev_embed, runs[0].bev_embed.numpy()) > 100 * BEV_TOL

@@ -38,7 +38,12 @@ from insmapper_ros.model import load_model
 from insmapper_ros.model.gkt import MAPTR_MIN_DEPTH, project_points
 from insmapper_ros.model.import_maptr import import_maptr
 from insmapper_ros.model.maptr_parity import run_maptr
-from tests.model.maptr_helpers import maptr_image_tensor, save_mmcv_checkpoint
+from tests.model.maptr_helpers import (
+    assert_selections_match,
+    maptr_image_tensor,
+    max_diff,
+    save_mmcv_checkpoint,
+)
 from tests.model.maptr_tiny.synthetic import (
     checksum,
     read_entries,
@@ -71,9 +76,6 @@ def tiny(tmp_path_factory):
     return load_model(out, expected_preset='maptr_tiny')
 
 
-def _max_diff(ours: torch.Tensor, theirs: np.ndarray) -> float:
-    return float(np.abs(ours.numpy().astype(np.float64) - theirs.astype(np.float64)).max())
-
 
 def _case_inputs(ci: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
     inputs = dict(np.load(FIXTURE / f'case_{ci}.npz'))
@@ -99,20 +101,20 @@ def test_every_decoder_layer_matches_maptr(case):
     assert result.all_pts_preds.shape == outputs['all_pts_preds'].shape
     for name in ('all_cls_scores', 'all_pts_preds', 'all_bbox_preds'):
         ours, theirs = getattr(result, name), outputs[name]
-        assert _max_diff(ours[0], theirs[0]) < FIRST_LAYER_TOL, name
-        assert _max_diff(ours, theirs) < LAYER_TOL, name
+        assert max_diff(ours[0], theirs[0]) < FIRST_LAYER_TOL, name
+        assert max_diff(ours, theirs) < LAYER_TOL, name
 
 
 def test_bev_embedding_and_neck_features_match_maptr(case):
     _, outputs, result = case
     bev = result.bev_embed[0]
     assert bev.shape == (200 * 100, 256)
-    assert _max_diff(bev[outputs['bev_embed_sub_index']], outputs['bev_embed_sub']) < BEV_TOL
-    assert _max_diff(bev.double().sum(1), outputs['bev_embed_channel_sum']) < 256 * BEV_TOL
+    assert max_diff(bev[outputs['bev_embed_sub_index']], outputs['bev_embed_sub']) < BEV_TOL
+    assert max_diff(bev.double().sum(1), outputs['bev_embed_channel_sum']) < 256 * BEV_TOL
     sqsum = (bev.double() ** 2).sum(1)
-    assert _max_diff(sqsum, outputs['bev_embed_channel_sqsum']) < 1e-5 * float(sqsum.max())
+    assert max_diff(sqsum, outputs['bev_embed_channel_sqsum']) < 1e-5 * float(sqsum.max())
     feats = result.img_feats[0][:, :, outputs['img_feats_channels']]
-    assert _max_diff(feats, outputs['img_feats_sub']) < FEAT_TOL
+    assert max_diff(feats, outputs['img_feats_sub']) < FEAT_TOL
 
 
 def test_projection_matches_maptr_point_sampling(case, tiny):
@@ -124,31 +126,15 @@ def test_projection_matches_maptr_point_sampling(case, tiny):
     index = torch.from_numpy(outputs['bev_embed_sub_index'])
     # ours (B, N, L, Z, 2) vs MapTR's (N, B, L, Z, 2), at the stored BEV cells
     assert np.array_equal(valid.transpose(0, 1)[:, :, index].numpy(), outputs['bev_mask_sub'])
-    assert _max_diff(uv_norm.transpose(0, 1)[:, :, index],
+    assert max_diff(uv_norm.transpose(0, 1)[:, :, index],
                      outputs['reference_points_cam_sub']) < 1e-6
 
-
-def _maptr_instances(outputs: dict[str, np.ndarray]) -> np.ndarray:
-    """The query each of MapTR's results comes from (nearest de-normalised line)."""
-    last = outputs['last_pts_preds'][0].astype(np.float64) * [30.0, 60.0] - [15.0, 30.0]
-    dist = np.abs(last[None] - outputs['result_pts_3d'][:, None].astype(np.float64))
-    return dist.max((2, 3)).argmin(1)
 
 
 def test_postprocessed_predictions_match_maptr(case):
     _, outputs, result = case
     pred = result.predictions[0]
-    theirs = {(int(q), int(k)): j for j, (q, k) in
-              enumerate(zip(_maptr_instances(outputs), outputs['result_labels_3d'],
-                            strict=True))}
-    ours = {(int(q), int(k)): j for j, (q, k) in
-            enumerate(zip(pred.instance, pred.labels_3d, strict=True))}
-    assert len(ours) == 50 and set(ours) == set(theirs)
-    mine = [ours[key] for key in theirs]
-    order = list(theirs.values())
-    assert _max_diff(pred.scores_3d[mine], outputs['result_scores_3d'][order]) < SCORE_TOL
-    assert _max_diff(pred.pts_3d[mine], outputs['result_pts_3d'][order]) < POINT_M_TOL
-    assert _max_diff(pred.boxes_3d[mine], outputs['result_boxes_3d'][order]) < POINT_M_TOL
+    assert_selections_match(pred, outputs, SCORE_TOL, POINT_M_TOL)
 
 
 def test_the_fixture_carries_signal():
