@@ -25,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeats', type=int, default=6)
     args = parser.parse_args(argv)
+    if args.repeats < 2:
+        parser.error(f'--repeats {args.repeats}: need at least 2 (the first is a warm-up)')
     torch.set_num_threads(1)
     torch.manual_seed(0)
     config = preset('small_lite')
