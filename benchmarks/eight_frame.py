@@ -56,6 +56,7 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
 
     from insmapper_ros.bags.frames import expand_bags
     from insmapper_ros.convert.make_worlds import main as make_worlds
+    from insmapper_ros.errors import ConfigError
     from insmapper_ros.training.config import load_train_config
     from insmapper_ros.training.dataset import BagDataset
     from insmapper_ros.training.trainer import Trainer
@@ -74,10 +75,13 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
             changes[key] = kind(value)
         except ValueError:
             raise SystemExit(f'--set {key}={value}: not a {types[key]}') from None
-    train_config = train_config.replace(
-        max_steps=steps, warmup_steps=warmup, batch_size=2, seed=seed,
-        checkpoint_every=10 ** 9, log_every=10 ** 9, val_every=10 ** 9, keep_checkpoints=0,
-        **changes)
+    try:
+        train_config = train_config.replace(
+            max_steps=steps, warmup_steps=warmup, batch_size=2, seed=seed,
+            checkpoint_every=10 ** 9, log_every=10 ** 9, val_every=10 ** 9, keep_checkpoints=0,
+            **changes)
+    except ConfigError as err:
+        raise SystemExit(f'--set: {err}') from None
     with tempfile.TemporaryDirectory() as tmp:
         folder = worlds if worlds is not None else Path(tmp) / 'worlds'
         if not any(folder.glob('*/metadata.yaml')):
