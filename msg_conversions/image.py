@@ -10,8 +10,22 @@ header, the PNG ``IHDR`` chunk) before decoding, so a small file claiming a huge
 Reduced decoding: given a ``min_size`` (e.g. the network input), a JPEG is decoded at 1/2, 1/4
 or 1/8 of its size (libjpeg's DCT scaling, ``cv2.IMREAD_REDUCED_COLOR_*``) when the result still
 covers ``min_size``: about 2x faster for a 1600x900 frame at 1/2, and closer to an area-averaged
-downscale than full decode + bilinear resize (``benchmarks/image_decode.py``). The caller scales
-the intrinsics by the decoded / full size ratio (:func:`reduced_size`).
+downscale than full decode + bilinear resize (``benchmarks/image_decode.py``).
+:func:`image_msg_reduction` says which factor a message will be decoded at,
+:func:`reduced_size` the decoded size and :func:`reduced_intrinsics` its intrinsics.
+
+Pixel-centre convention of the reduction (measured, ``tests/conversions/test_image.py``): libjpeg's
+DCT scaling keeps pixel areas, as ``cv2.INTER_AREA`` does: reduced pixel ``j`` covers full pixels
+``f j .. f j + f - 1``, so a point at continuous position ``u`` (origin at the image's top-left
+corner) moves to ``u / f`` exactly, also for sizes that are not a multiple of ``f`` (the last
+pixel is partial). A Gaussian blob's centroid lands within 0.01 reduced pixels of ``u / f`` at
+1/2, 1/4 and 1/8, where the pixel-centre alternative (``u / f`` with the origin at the first
+pixel's centre) would be off by ``(f - 1) / (2 f)``, 0.25-0.44 pixels. The intrinsics are
+therefore scaled by exactly ``1 / f`` (``fx, cx`` and ``fy, cy``; not by the decoded / full size
+ratio, which differs from ``1 / f`` when the size is not a multiple of ``f``), the convention
+under which :func:`insmapper_ros.model.preprocess.preprocess_frame` scales K for its
+(half-pixel-centred, ``cv2.resize``) letterbox resize, so reduced decoding + that resize gives
+the network the same projection as full decoding + that resize.
 """
 
 from __future__ import annotations
@@ -55,6 +69,11 @@ def _buffer(data: Any) -> np.ndarray:
         return np.frombuffer(data, dtype=np.uint8)
     except TypeError:
         return np.asarray(data, dtype=np.uint8)
+
+
+def _is_compressed(msg: Any) -> bool:
+    """A ``CompressedImage`` (``format``, no ``encoding``) rather than an ``Image``."""
+    return hasattr(msg, 'format') and not hasattr(msg, 'encoding')
 
 
 def compressed_format(fmt: str) -> str:
@@ -140,7 +159,7 @@ def image_msg_size(msg: Any) -> tuple[int, int]:
     Raises:
         ConversionError: for an unreadable compressed header or a non-image message.
     """
-    if hasattr(msg, 'format') and not hasattr(msg, 'encoding'):
+    if _is_compressed(msg):
         return encoded_image_size(msg.data)
     if hasattr(msg, 'encoding'):
         return int(msg.width), int(msg.height)
@@ -179,6 +198,50 @@ def jpeg_reduction(width: int, height: int, min_size: tuple[int, int] | None) ->
         if reduced_width >= min_width and reduced_height >= min_height:
             fitting.append(factor)
     return max(fitting)
+
+
+def reduced_intrinsics(intrinsics: np.ndarray, factor: int) -> np.ndarray:
+    """(3, 3) K of an image decoded at 1 / ``factor`` from the full image's K.
+
+    The first two rows (``fx, skew, cx`` and ``fy, cy``) are divided by ``factor``: exact for
+    libjpeg's area-preserving DCT scaling in the top-left-corner pixel convention the pipeline
+    scales K in (module docstring).
+
+    Args:
+        intrinsics: (3, 3) K of the full image, pixels.
+        factor: 1, 2, 4 or 8 (:data:`JPEG_REDUCTIONS`).
+
+    Returns:
+        A new (3, 3) float64 K.
+
+    Raises:
+        ConversionError: for a factor not in :data:`JPEG_REDUCTIONS`.
+    """
+    if factor not in JPEG_REDUCTIONS:
+        raise ConversionError(f'JPEG decode reduction {factor!r} is not one of '
+                              f'{sorted(JPEG_REDUCTIONS)}')
+    k = np.array(intrinsics, dtype=np.float64)
+    k[:2] /= factor
+    return k
+
+
+def image_msg_reduction(msg: Any, min_size: tuple[int, int] | None) -> int:
+    """The factor :func:`image_msg_to_rgb` decodes ``msg`` at for this ``min_size``.
+
+    Args:
+        msg: a ``CompressedImage`` or ``Image``.
+        min_size: as for :func:`compressed_to_rgb`.
+
+    Returns:
+        :func:`jpeg_reduction` of the JPEG header's size for a JPEG ``CompressedImage``; 1 for
+        a PNG, a raw ``Image`` or ``min_size`` None.
+
+    Raises:
+        ConversionError: for an unsupported compressed format or an unreadable JPEG header.
+    """
+    if min_size is None or not _is_compressed(msg) or compressed_format(msg.format) != 'jpeg':
+        return 1
+    return jpeg_reduction(*encoded_image_size(msg.data), min_size)
 
 
 def compressed_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS,
@@ -254,7 +317,7 @@ def image_msg_to_rgb(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS,
     ``min_size`` allows a reduced JPEG decode (:func:`compressed_to_rgb`; raw images are
     returned at full size).
     """
-    if hasattr(msg, 'format') and not hasattr(msg, 'encoding'):
+    if _is_compressed(msg):
         return compressed_to_rgb(msg, max_pixels, min_size)
     if hasattr(msg, 'encoding'):
         return raw_to_rgb(msg)

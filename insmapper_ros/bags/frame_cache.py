@@ -5,11 +5,16 @@ read_frames`), its rig (camera_info + ``/tf_static``) and ground truth, decodes 
 **once**, resizes it to the model input exactly as :func:`~insmapper_ros.model.preprocess.
 preprocess_frame` would (scale ``min(H / h, W / w)``, bilinear) and keeps the uint8 result with
 the correspondingly scaled intrinsics; for ``input.resize = fixed_scale`` (MapTR's presets, which
-normalise before resizing) it keeps the decoded images at their own size. With ``cache_dir`` the
-decoded frames also go to disk, one folder per bag keyed by the bag's path, size and
-modification time, the input size (0 x 0 for raw images) and :data:`CACHE_VERSION`; images
-are memory-mapped ``.npy`` files, so a second run (and every epoch) decodes nothing and the OS
-page cache holds the pixels.
+normalise before resizing) it keeps the decoded images at their own size. With
+``reduced_decode`` (what ``insmapper eval`` uses, the node's default ``input.reduced_decode``) a
+JPEG is decoded as the node's frame assembler decodes it, at 1/2, 1/4 or 1/8 where that still
+covers the input of a letterbox model, with its intrinsics divided by the factor
+(:func:`insmapper_ros.online.frame.reduced_decode_size`); the default (the training dataset's)
+decodes at full size. With ``cache_dir`` the decoded frames also go to disk, one folder per bag
+keyed by the bag's path, size and modification time, the input size (0 x 0 for raw images),
+the reduced decoding (when on) and :data:`CACHE_VERSION`; images are memory-mapped ``.npy``
+files, so a second run (and every epoch) decodes nothing and the OS page cache holds the
+pixels.
 
 It is what evaluation needs (:func:`insmapper_ros.evaluation.predict.predict_dataset`); the
 training dataset (:class:`insmapper_ros.training.dataset.BagDataset`) adds augmentation and
@@ -30,6 +35,7 @@ import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -38,6 +44,12 @@ from insmapper_ros.errors import DataError
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.model.config import InputConfig, ModelConfig
 from insmapper_ros.model.preprocess import resize_scale
+from insmapper_ros.online.frame import reduced_decode_size
+from insmapper_ros.rig import CameraModel
+from msg_conversions.image import image_msg_reduction, reduced_intrinsics, reduced_size
+
+if TYPE_CHECKING:  # read lazily, as _decode does
+    from insmapper_ros.bags.frames import BagFrame
 
 CACHE_VERSION = 1
 
@@ -95,10 +107,12 @@ def _keeps_raw(config: ModelConfig) -> bool:
     return config.input.resize == 'fixed_scale'
 
 
-def _cache_key(bag: Path, height: int, width: int) -> str:
+def _cache_key(bag: Path, height: int, width: int, reduced_decode: bool) -> str:
     files = sorted(p for p in bag.rglob('*') if p.is_file()) if bag.is_dir() else [bag]
     stat = [(p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files]
-    text = json.dumps([CACHE_VERSION, str(bag.resolve()), stat, height, width])
+    # Reduced decoding adds a field, so the keys of full decoding stay those of before it.
+    fields = [CACHE_VERSION, str(bag.resolve()), stat, height, width]
+    text = json.dumps([*fields, 'reduced_decode'] if reduced_decode else fields)
     return f'{bag.name}-{hashlib.sha1(text.encode()).hexdigest()[:16]}'
 
 
@@ -137,6 +151,8 @@ class FrameCache:
         config: the model config (input size, camera count, BEV range).
         cache_dir: optional folder for the on-disk cache (created if missing).
         progress: called with 1 after each decoded frame (e.g. a tqdm bar's ``update``).
+        reduced_decode: decode JPEGs as the node does by default (module docstring); False
+            decodes at full size (training).
 
     Raises:
         DataError: a bag that cannot be read, has no frames with ground truth, or whose rig
@@ -145,10 +161,12 @@ class FrameCache:
 
     def __init__(self, bags: Sequence[str | Path], config: ModelConfig,
                  cache_dir: str | Path | None = None,
-                 progress: Callable[[int], None] | None = None) -> None:
+                 progress: Callable[[int], None] | None = None,
+                 reduced_decode: bool = False) -> None:
         if not bags:
             raise DataError('no bags given')
         self.config = config
+        self.decode_min_size = reduced_decode_size(config.input) if reduced_decode else None
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.decoded_images = 0
         self._progress = progress
@@ -182,7 +200,7 @@ class FrameCache:
         if self.cache_dir is not None:
             # size 0 x 0: raw images (fixed_scale), never confused with a letterboxed cache
             size = (0, 0) if _keeps_raw(self.config) else (inp.height, inp.width)
-            folder = self.cache_dir / _cache_key(bag, *size)
+            folder = self.cache_dir / _cache_key(bag, *size, self.decode_min_size is not None)
             if (folder / 'meta.npz').is_file():
                 return self._read_cache(bag, folder)
         frames = self._decode(bag)
@@ -206,15 +224,11 @@ class FrameCache:
                 continue
             ks = []
             for i, cam in enumerate(rig.cameras):
-                rgb = frame.rgb(cam.name)
-                self.decoded_images += 1
-                if rgb.shape[:2] != (cam.height, cam.width):
-                    raise DataError(f'bag {str(bag)!r}: {cam.name} image is {rgb.shape[:2]}, '
-                                    f'camera_info says {(cam.height, cam.width)}')
+                rgb, decoded_k = self._decoded(bag, frame, cam)
                 if _keeps_raw(self.config):
-                    resized, k = rgb, np.asarray(cam.intrinsics, np.float64)
+                    resized, k = rgb, decoded_k
                 else:
-                    resized, k = resize_to_input(rgb, cam.intrinsics, inp.height, inp.width)
+                    resized, k = resize_to_input(rgb, decoded_k, inp.height, inp.width)
                 images[i].append(resized)
                 ks.append(k)
             intrinsics = np.stack(ks)
@@ -228,6 +242,26 @@ class FrameCache:
         return _BagFrames(str(bag), np.asarray(stamps, dtype=np.int64),
                           [np.stack(cam) for cam in images], intrinsics,
                           np.stack([c.base_from_optical for c in rig.cameras]), gts)
+
+    def _decoded(self, bag: Path, frame: BagFrame, cam: CameraModel
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """One camera's image, decoded as the node's frame assembler does, and its K.
+
+        Raises:
+            DataError: when the decoded size is not the camera_info size (reduced by the
+                decode factor).
+        """
+        factor = image_msg_reduction(frame.images[cam.name], self.decode_min_size)
+        rgb = frame.rgb(cam.name, self.decode_min_size)
+        self.decoded_images += 1
+        expected = reduced_size(cam.width, cam.height, factor)
+        if rgb.shape[1::-1] != expected:
+            reduction = f' (at 1/{factor}: {expected[0]}x{expected[1]})' if factor > 1 else ''
+            raise DataError(f'bag {str(bag)!r}: {cam.name} image decodes to '
+                            f'{rgb.shape[1]}x{rgb.shape[0]}, camera_info says '
+                            f'{cam.width}x{cam.height}{reduction}')
+        k = np.asarray(cam.intrinsics, np.float64)
+        return rgb, (k if factor == 1 else reduced_intrinsics(k, factor))
 
     def _write_cache(self, frames: _BagFrames, folder: Path) -> None:
         tmp = folder.with_name(f'{folder.name}.tmp{os.getpid()}')

@@ -153,11 +153,15 @@ class BagFrame:
     ground_truth: list[MapElement] | None = field(default=None)
     camera_infos: dict[str, Any] = field(default_factory=dict)
 
-    def rgb(self, camera: str) -> np.ndarray:
-        """Decode one camera's image to (H, W, 3) uint8 RGB."""
-        from msg_conversions.image import image_msg_to_rgb
+    def rgb(self, camera: str, min_size: tuple[int, int] | None = None) -> np.ndarray:
+        """Decode one camera's image to (H, W, 3) uint8 RGB.
 
-        return image_msg_to_rgb(self.images[camera])
+        ``min_size`` allows a reduced JPEG decode
+        (:func:`msg_conversions.image.compressed_to_rgb`); None decodes at full size.
+        """
+        from msg_conversions.image import DEFAULT_MAX_PIXELS, image_msg_to_rgb
+
+        return image_msg_to_rgb(self.images[camera], DEFAULT_MAX_PIXELS, min_size)
 
     def intrinsics(self, camera: str) -> np.ndarray:
         """(3, 3) float64 K of one camera from its camera_info.

@@ -10,9 +10,13 @@ Two sources of predictions:
   (nuScenes: LIDAR_TOP 7-49 ms before the cameras), so a prediction at ``p`` takes the closest
   GT stamp in ``[p - window, p + window]``, each GT at most once. GT frames without a
   prediction are scored with no predictions (a dropped frame costs recall).
-- ``--checkpoint CKPT``: run the model over the ``--gt`` bags' frames (decoded and cached as for
-  training, :class:`~insmapper_ros.bags.frame_cache.FrameCache`;
-  :func:`~insmapper_ros.evaluation.predict.predict_dataset`).
+- ``--checkpoint CKPT``: run the model over the ``--gt`` bags' frames (decoded and cached by
+  :class:`~insmapper_ros.bags.frame_cache.FrameCache`;
+  :func:`~insmapper_ros.evaluation.predict.predict_dataset`). JPEGs are decoded as the node
+  decodes them by default (reduced to 1/2, 1/4 or 1/8 where that covers a letterbox model's
+  input, ``input.reduced_decode``), so these numbers and a recording of the node agree;
+  ``--full-decode`` decodes at full size, as training and the node with
+  ``input.reduced_decode: false`` do.
 
 Prints a table (:func:`~insmapper_ros.evaluation.report.format_table`) and, with ``--json``,
 writes the results file (:func:`~insmapper_ros.evaluation.report.write_json`).
@@ -115,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--device', default='auto', help='auto, cpu or cuda (--checkpoint)')
     p.add_argument('--batch-size', type=int, default=2, help='frames per forward pass')
     p.add_argument('--cache-dir', type=Path, default=None, help='decoded-frame cache folder')
+    p.add_argument('--full-decode', action='store_true',
+                   help="decode JPEGs at full size (--checkpoint; the node's "
+                        'input.reduced_decode: false) instead of reduced, as the node does')
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     return p
 
@@ -149,11 +156,13 @@ def _frames_from_checkpoint(args: argparse.Namespace, gt_bags: list[Path]):
         torch.set_num_threads(args.threads)
     model = load_model(args.checkpoint)
     device = resolve_device(args.device)
-    frames = FrameCache(gt_bags, model.config, args.cache_dir)
+    frames = FrameCache(gt_bags, model.config, args.cache_dir,
+                        reduced_decode=not args.full_decode)
     pairs, class_names = scoring_pairs(
         frames, predict_dataset(model.to(device), frames, device, args.batch_size))
     return pairs, {'gt_frames': len(frames), 'checkpoint': str(args.checkpoint),
-                   'preset': model.config.preset}, class_names
+                   'preset': model.config.preset,
+                   'reduced_decode': frames.decode_min_size is not None}, class_names
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,7 +55,12 @@ from insmapper_ros.node.params import (
     validate,
 )
 from insmapper_ros.online.can_bus import ImuReading, OdometryReading, build_can_bus
-from insmapper_ros.online.frame import FrameAssembler, FrameFaults, FrameInputs
+from insmapper_ros.online.frame import (
+    FrameAssembler,
+    FrameFaults,
+    FrameInputs,
+    reduced_decode_size,
+)
 from insmapper_ros.online.stats import Counters, LatencyStats, RateMeter
 from insmapper_ros.online.sync import SyncConfig, SyncedSet, Synchronizer
 from insmapper_ros.online.worker import LatestWinsWorker
@@ -137,9 +142,17 @@ class InsMapperNode(Node):
         self._sync = Synchronizer(SyncConfig(p.cameras, p.sync_slop_s,
                                              max_lead_s=p.sync_max_lead_s))
         self._sync_lock = threading.Lock()
+        # A letterbox model's input size bounds the JPEG decode (docs/model.md, "Fast path").
+        model_config = getattr(self._loaded.predictor, 'config', None)
+        decode_min_size = (reduced_decode_size(model_config.input)
+                           if p.input_reduced_decode and model_config is not None else None)
         self._assembler = FrameAssembler(p.cameras, self._extrinsics,
                                          decode_threads=min(len(p.cameras), os.cpu_count() or 1),
-                                         max_pixels=p.input_max_image_pixels)
+                                         max_pixels=p.input_max_image_pixels,
+                                         decode_min_size=decode_min_size)
+        if decode_min_size is not None:
+            log.info('JPEGs decoded at 1/2, 1/4 or 1/8 where that still covers the model input '
+                     f'{decode_min_size[0]}x{decode_min_size[1]} (input.reduced_decode)')
         self._counters = Counters()
         self._recent_faults = Counters()
         self._last_failure = ''

@@ -65,6 +65,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('input.max_image_pixels', DEFAULT_MAX_PIXELS,
               'Largest CameraInfo width x height accepted; images are checked against their '
               'CameraInfo size from the JPEG / PNG header before decoding.'),
+    ParamSpec('input.reduced_decode', True,
+              'Decode JPEGs at 1/2, 1/4 or 1/8 of their size when that still covers the input '
+              'of a letterbox model (intrinsics scaled to match; about 2-3x faster for '
+              '1600x900); false decodes at full size. Raw images, PNGs and MapTR models always '
+              'decode at full size.'),
     ParamSpec('calibration.source', 'tf',
               "'tf': base_link <- <camera>_optical from /tf_static; 'file': calibration.file."),
     ParamSpec('calibration.file', '',
@@ -240,6 +245,7 @@ class NodeParams:
     camera_info_topic_format: str
     input_qos: str
     input_max_image_pixels: int
+    input_reduced_decode: bool
     calibration_source: str
     calibration_file: str
     frame_id: str

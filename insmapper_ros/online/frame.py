@@ -10,8 +10,14 @@ ROS-free (the conversions accept rclpy and rosbags messages alike). Bad input ne
   size over the pixel limit);
 - ``transform``: no ``frame_id <- <camera>_optical`` transform;
 - ``size``: the image size (from the JPEG / PNG header, before decoding) disagrees with the
-  CameraInfo size;
+  CameraInfo size, or the decoded size with the CameraInfo size (reduced by the decode factor);
 - ``calibration``: intrinsics or extrinsics are non-finite or degenerate.
+
+Reduced decoding (``decode_min_size``): a JPEG is decoded at 1/2, 1/4 or 1/8 of its size when
+that still covers the given size (the network input), 2-3x faster for a 1600x900 camera
+(docs/model.md, "Fast path"); its intrinsics are divided by the factor
+(:func:`msg_conversions.image.reduced_intrinsics`, which says why exactly ``1 / f``). Raw images
+and PNGs are decoded at full size.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,12 +35,40 @@ from insmapper_ros.online.sync import SyncedSet
 from insmapper_ros.rig import CameraModel
 from msg_conversions.camera_info import Intrinsics, camera_info_to_intrinsics
 from msg_conversions.errors import ConversionError
-from msg_conversions.image import DEFAULT_MAX_PIXELS, image_msg_size, image_msg_to_rgb
+from msg_conversions.image import (
+    DEFAULT_MAX_PIXELS,
+    image_msg_reduction,
+    image_msg_size,
+    image_msg_to_rgb,
+    reduced_intrinsics,
+    reduced_size,
+)
+
+if TYPE_CHECKING:  # the model package imports torch; this module does not
+    from insmapper_ros.model.config import InputConfig
 
 FAULT_KINDS = ('decode', 'camera_info', 'transform', 'size', 'calibration')
 
 # camera name -> (4, 4) base_from_optical; raises CalibrationError or ConversionError.
 ExtrinsicsLookup = Callable[[str], np.ndarray]
+
+
+def reduced_decode_size(input_config: InputConfig | None) -> tuple[int, int] | None:
+    """The ``decode_min_size`` for a model's input: its (width, height), or None.
+
+    A letterbox model scales every image into its input by ``min(H / h, W / w)``
+    (:func:`~insmapper_ros.model.preprocess.preprocess_frame`), so a decoded image that covers
+    W x H loses nothing the network sees. MapTR's ``fixed_scale`` presets resize by a fixed
+    factor of the image they get (0.2 or 0.5): a reduced image would change their input size,
+    so they decode at full size (None), as does a predictor without a config.
+
+    Args:
+        input_config: the model's ``config.input`` (an
+            :class:`~insmapper_ros.model.config.InputConfig`), or None.
+    """
+    if input_config is None or input_config.resize != 'letterbox':
+        return None
+    return input_config.width, input_config.height
 
 
 @dataclass(frozen=True)
@@ -69,8 +104,9 @@ class FrameInputs:
     Attributes:
         stamp_ns: the set stamp.
         cameras: camera names.
-        images: (H, W, 3) uint8 RGB per camera.
-        intrinsics: (3, 3) float64 K in pixels per camera.
+        images: (H, W, 3) uint8 RGB per camera: the CameraInfo size, or that size reduced
+            by the camera's JPEG decode factor (``decode_min_size``).
+        intrinsics: (3, 3) float64 K in pixels of those images per camera.
         base_from_optical: (4, 4) float64 ``frame_id <- <camera>_optical`` per camera.
     """
 
@@ -97,13 +133,17 @@ class FrameAssembler:
         decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
         max_pixels: largest CameraInfo ``width * height`` accepted; an image is decoded only at
             its CameraInfo's size, so this bounds the memory one decoded image takes.
+        decode_min_size: (width, height) a JPEG may be reduced to at most while decoding (the
+            network input of a letterbox model); None decodes every image at full size.
     """
 
     def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
-                 decode_threads: int = 0, max_pixels: int = DEFAULT_MAX_PIXELS) -> None:
+                 decode_threads: int = 0, max_pixels: int = DEFAULT_MAX_PIXELS,
+                 decode_min_size: tuple[int, int] | None = None) -> None:
         self._cameras = cameras
         self._extrinsics = extrinsics
         self._max_pixels = max_pixels
+        self.decode_min_size = decode_min_size
         self._lock = threading.Lock()
         self._intrinsics: dict[str, Intrinsics | str] = {}
         self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
@@ -173,13 +213,18 @@ class FrameAssembler:
             model = CameraModel(camera, info.matrix, info.width, info.height, base_from_optical)
         except CalibrationError as err:
             raise _Fault('calibration', str(err)) from err
-        return _Checked(camera, msg, model)
+        try:
+            factor = image_msg_reduction(msg, self.decode_min_size)
+        except ConversionError as err:
+            raise _Fault('decode', str(err)) from err
+        return _Checked(camera, msg, model, factor)
 
     def _start_decode(self, checked: _Checked) -> tuple[_Checked, Future | None]:
         if self._pool is None:
             return checked, None
         pixels = checked.model.width * checked.model.height
-        return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels)
+        return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels,
+                                          self.decode_min_size)
 
     def _decoded(self, job: tuple[_Checked, Future | None]
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
@@ -187,24 +232,31 @@ class FrameAssembler:
         model = checked.model
         try:
             rgb = (future.result() if future is not None
-                   else image_msg_to_rgb(checked.msg, model.width * model.height))
+                   else image_msg_to_rgb(checked.msg, model.width * model.height,
+                                         self.decode_min_size))
         except ConversionError as err:
             return CameraFault(checked.camera, 'decode', str(err))
         height, width = rgb.shape[:2]
-        if (width, height) != (model.width, model.height):  # decoder and header disagree
+        expected = reduced_size(model.width, model.height, checked.factor)
+        if (width, height) != expected:  # decoder and header disagree
+            reduction = f' at 1/{checked.factor}: {expected[0]}x{expected[1]}'
             return CameraFault(checked.camera, 'size',
                                f'decoded image is {width}x{height} but CameraInfo says '
-                               f'{model.width}x{model.height}')
-        return rgb, model.intrinsics, model.base_from_optical
+                               f'{model.width}x{model.height}'
+                               f'{reduction if checked.factor > 1 else ""}')
+        intrinsics = (model.intrinsics if checked.factor == 1
+                      else reduced_intrinsics(model.intrinsics, checked.factor))
+        return rgb, intrinsics, model.base_from_optical
 
 
 @dataclass(frozen=True)
 class _Checked:
-    """A camera of a set that passed every check but decoding."""
+    """A camera of a set that passed every check but decoding; decoded at 1 / ``factor``."""
 
     camera: str
     msg: object
     model: CameraModel
+    factor: int
 
 
 class _Fault(Exception):

@@ -6,8 +6,10 @@ from msg_conversions import ConversionError
 from msg_conversions.image import (
     encode_rgb,
     encoded_to_compressed_msg,
+    image_msg_reduction,
     image_msg_to_rgb,
     jpeg_reduction,
+    reduced_intrinsics,
     reduced_size,
     rgb_to_compressed_msg,
     rgb_to_image_msg,
@@ -159,3 +161,27 @@ def test_builders_reject_bad_arrays(types):
         rgb_to_image_msg(np.zeros((4, 4, 3), np.float32), types, 0, 'f')
     with pytest.raises(ConversionError, match='quality'):
         encode_rgb(_rgb(), 'jpeg', 0)
+
+
+def test_reduced_intrinsics_divide_the_first_two_rows_by_the_factor():
+    k = np.array([[300.0, 0.5, 204.3], [0.0, 290.0, 116.1], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(reduced_intrinsics(k, 4),
+                                  [[75.0, 0.125, 51.075], [0.0, 72.5, 29.025], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(reduced_intrinsics(k, 1), k)
+    with pytest.raises(ConversionError, match='reduction 3'):
+        reduced_intrinsics(k, 3)
+
+
+def test_image_msg_reduction_is_the_factor_the_decode_uses(types):
+    rgb = _rgb(h=48, w=80)
+    jpeg = rgb_to_compressed_msg(rgb, types, 0, 'f', 'jpeg')
+    for min_size in (None, (40, 24), (20, 12), (10, 6), (41, 10)):
+        factor = image_msg_reduction(jpeg, min_size)
+        assert factor == (1 if min_size is None else jpeg_reduction(80, 48, min_size))
+        assert image_msg_to_rgb(jpeg, min_size=min_size).shape[1::-1] == \
+            reduced_size(80, 48, factor)
+    assert image_msg_reduction(rgb_to_compressed_msg(rgb, types, 0, 'f', 'png'), (10, 6)) == 1
+    assert image_msg_reduction(rgb_to_image_msg(rgb, types, 0, 'f'), (10, 6)) == 1
+    jpeg.format = 'theora'
+    with pytest.raises(ConversionError, match="unsupported CompressedImage format 'theora'"):
+        image_msg_reduction(jpeg, (10, 6))

@@ -34,6 +34,7 @@ def test_shipped_yaml_declares_exactly_the_parameters_with_valid_values():
     assert params.cameras[0] == 'cam_front'
     assert params.image_topic('cam_back') == '/cameras/cam_back/image_rect/compressed'
     assert params.camera_info_topic('cam_back') == '/cameras/cam_back/camera_info'
+    assert params.input_reduced_decode is True
 
 
 @pytest.mark.parametrize('name, value, fragment', [
@@ -48,6 +49,8 @@ def test_shipped_yaml_declares_exactly_the_parameters_with_valid_values():
     ('output.max_elements', 0, 'max_elements'),
     ('output.max_elements', 2.5, 'max_elements must be int'),
     ('output.markers', 'yes', 'output.markers must be bool'),
+    ('input.reduced_decode', 1, 'input.reduced_decode must be bool'),
+    ('input.reduced_decode', 'false', 'input.reduced_decode must be bool'),
     ('cameras', ['a', 'a'], 'unique'),
     ('cameras', [], 'non-empty'),
     ('diagnostics.period_s', 0.0, 'period_s'),
