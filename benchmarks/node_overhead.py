@@ -9,12 +9,15 @@ outputs pair one-to-one with calls. Per frame:
                  included)
 
 i.e. synchronisation, JPEG decoding, checks, message building and publishing. Target: mean
-overhead <= 10 % of the model time for ``small``. Then a free-running replay (``--rate 0``,
+overhead <= 10 % of the model time for ``small``. The model time's preprocessing part
+(``MapPredictor.last_timing.preprocess_ms``: letterbox resize + normalisation) is printed too:
+with the node's reduced JPEG decoding (``input.reduced_decode``, on unless ``--full-decode``)
+both it and the decoding shrink. Then a free-running replay (``--rate 0``,
 no lockstep) measures the player's throughput in sets per second with the node dropping what it
 cannot keep up with.
 
     python benchmarks/node_overhead.py [--bag bags/sample_nuscenes] [--preset small]
-        [--device auto] [--sets 20] [--threads 1] [--rate 1]
+        [--device auto] [--sets 20] [--threads 1] [--rate 1] [--full-decode]
 
 The player shares the process (and the GIL) with the node, so the numbers are pessimistic.
 """
@@ -39,11 +42,16 @@ class TimedPredictor:
     def __init__(self, predictor) -> None:
         self.predictor = predictor
         self.times_ms: list[float] = []
+        self.preprocess_ms: list[float] = []
+        self.config = getattr(predictor, 'config', None)  # the node reads the model's input
 
     def predict(self, *args, **kwargs):
         start = time.perf_counter()
         out = self.predictor.predict(*args, **kwargs)
         self.times_ms.append((time.perf_counter() - start) * 1e3)
+        timing = getattr(self.predictor, 'last_timing', None)
+        if timing is not None:
+            self.preprocess_ms.append(timing.preprocess_ms)
         return out
 
 
@@ -64,6 +72,8 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=1.0,
                         help='lockstep pacing on log time (1: cameras fire at their real '
                              'offsets, so decoding overlaps arrival; 0: each set in a burst)')
+    parser.add_argument('--full-decode', action='store_true',
+                        help='the node decodes JPEGs at full size (input.reduced_decode false)')
     args = parser.parse_args()
     if not args.bag.exists():
         print(f'bag {args.bag} not found (make it with: insmapper make-sample)', file=sys.stderr)
@@ -100,7 +110,8 @@ def main() -> int:
         predictor_factory=lambda p: LoadedPredictor(timed, loaded.description, loaded.device,
                                                     loaded.load_s),
         context=context, parameter_overrides=[
-            Parameter('cameras', value=cameras), Parameter('use_sim_time', value=True)])
+            Parameter('cameras', value=cameras), Parameter('use_sim_time', value=True),
+            Parameter('input.reduced_decode', value=not args.full_decode)])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -126,7 +137,8 @@ def main() -> int:
     overhead = [processing[i] - model_ms[i] for i in range(n)]
     mean_model = statistics.fmean(model_ms[:n])
     print(f'bag {args.bag.name}, {len(cameras)} cameras, model {loaded.description} on '
-          f'{loaded.device} ({args.precision}, {args.threads} CPU threads)')
+          f'{loaded.device} ({args.precision}, {args.threads} CPU threads), JPEG decoding '
+          f'{"full" if args.full_decode else "reduced"}')
     print(f'lockstep at rate {args.rate:g}: {lock.sets} sets, {lock.outputs} outputs, missing '
           f'{lock.missing_outputs}')
     print(f'model time (predict) ms: mean {mean_model:.1f}, p50 {pct(model_ms[:n], 50):.1f}, '
@@ -136,6 +148,11 @@ def main() -> int:
           f'p95 {pct(processing[:n], 95):.1f}')
     print(f'node overhead ms: mean {statistics.fmean(overhead):.2f}, p50 {pct(overhead, 50):.2f}'
           f', p95 {pct(overhead, 95):.2f}, max {max(overhead):.2f}')
+    if timed.preprocess_ms:
+        pre = timed.preprocess_ms[:n]
+        print(f'preprocessing (part of the model time) ms: mean {statistics.fmean(pre):.2f}, '
+              f'p50 {pct(pre, 50):.2f}; overhead + preprocessing mean '
+              f'{statistics.fmean(overhead) + statistics.fmean(pre):.2f}')
     print(f'overhead / model time: {100 * statistics.fmean(overhead) / mean_model:.1f} % '
           '(target <= 10 % for small)')
     print(f'lockstep throughput: {lock.sets / lock.wall_s:.2f} sets/s')
