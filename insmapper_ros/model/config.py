@@ -272,11 +272,16 @@ class AuxConfig:
             ``lambda_one2many`` 1.0); must be > 0 (used only when the groups are on).
         bev_seg_classes: K_seg of the auxiliary BEV segmentation head; 0 = off. When on, the
             model adds ``extras['bev_seg']`` (B, K_seg, X, Y) logits.
+        pv_seg_weight: weight of the auxiliary perspective-view line segmentation loss
+            ``loss_pv_seg`` (MapTRv2 2.0); 0 = off. When on, the model has a head on the neck
+            features that runs in training mode only and adds ``extras['pv_seg']``
+            (B, N, 1, h, w) logits (:mod:`insmapper_ros.training.pv_seg`).
     """
 
     one_to_many_groups: int = 0
     one_to_many_weight: float = 1.0
     bev_seg_classes: int = 0
+    pv_seg_weight: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate the counts and the weight."""
@@ -289,6 +294,9 @@ class AuxConfig:
         if self.bev_seg_classes < 0:
             raise ConfigError(f'aux.bev_seg_classes = {self.bev_seg_classes!r} must be >= 0 '
                               '(0 = off)')
+        if not 0.0 <= self.pv_seg_weight < float('inf'):
+            raise ConfigError(f'aux.pv_seg_weight = {self.pv_seg_weight!r} must be a finite '
+                              'value >= 0 (0 = off)')
 
 
 @dataclass(frozen=True)

@@ -65,6 +65,29 @@ class BevSegmentationHead(nn.Module):
         return self.layers(bev).transpose(2, 3)
 
 
+class PvSegmentationHead(nn.Module):
+    """Auxiliary perspective-view line segmentation (MapTRv2 ``pv_seg_head``, off by default).
+
+    3x3 conv (no bias), ReLU, 1x1 conv to one foreground channel, per camera, on the neck
+    features; trained by ``loss_pv_seg`` (:mod:`insmapper_ros.training.pv_seg`).
+    """
+
+    def __init__(self, embed_dims: int) -> None:
+        super().__init__()
+        # Initialised from a seed drawn inside a forked RNG: the global stream does not move,
+        # so a model with the head draws every other weight as one without it does.
+        with torch.random.fork_rng(devices=[]):
+            torch.default_generator.manual_seed(int(torch.randint(0, 1 << 62, (1,))))
+            self.layers = nn.Sequential(
+                nn.Conv2d(embed_dims, embed_dims, 3, padding=1, bias=False),
+                nn.ReLU(inplace=True), nn.Conv2d(embed_dims, 1, 1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, N, d, h, w) neck features -> (B, N, 1, h, w) logits."""
+        # (B, N, d, h, w) -> (B*N, d, h, w) and back
+        return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
+
+
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Inverse of the sigmoid, clamped as in Deformable-DETR."""
     x = x.clamp(0.0, 1.0)

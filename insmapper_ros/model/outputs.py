@@ -15,6 +15,9 @@ ONE_TO_MANY_LOGITS = 'one_to_many_logits'
 layer first); present in training mode with ``aux.one_to_many_groups`` = k > 0 only."""
 ONE_TO_MANY_POINTS = 'one_to_many_points'
 """``extras`` key: (L, B, k*Q, P, 2) normalised points of the one-to-many queries (as above)."""
+PV_SEG = 'pv_seg'
+"""``extras`` key: (B, N, 1, h, w) perspective-view line segmentation logits on the neck's
+feature grid; present in training mode with ``aux.pv_seg_weight`` > 0 only."""
 
 
 @dataclass
@@ -41,7 +44,8 @@ class ModelOutput(LayerOutput):
             (empty with a single-layer decoder).
         extras: optional named auxiliary tensors (for example a BEV segmentation map) that
             optional training aids add; empty for the paper configuration. Keys:
-            ``bev_seg`` and :data:`ONE_TO_MANY_LOGITS` / :data:`ONE_TO_MANY_POINTS`.
+            ``bev_seg``, :data:`ONE_TO_MANY_LOGITS` / :data:`ONE_TO_MANY_POINTS` and
+            :data:`PV_SEG`.
     """
 
     aux_outputs: list[LayerOutput] = field(default_factory=list)

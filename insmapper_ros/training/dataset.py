@@ -25,6 +25,7 @@ from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.model.preprocess import preprocess_frame
 from insmapper_ros.training.augment import photometric_distortion
 from insmapper_ros.training.bev_seg import rasterise_elements
+from insmapper_ros.training.pv_seg import rasterise_pv
 from insmapper_ros.training.targets import Targets
 
 __all__ = ['BagDataset', 'Sample', 'collate']
@@ -41,6 +42,10 @@ class Sample:
         index: dataset index of the frame.
         bev_mask: (K_seg, X, Y) float32 0/1 rasterised GT when the model config has the
             auxiliary BEV segmentation head (``aux.bev_seg_classes`` > 0), else None.
+        pv_mask: (N, 1, h, w) float32 0/1 GT lines projected into every camera on the neck's
+            feature grid when the model config has the perspective-view segmentation aid
+            (``aux.pv_seg_weight`` > 0, :func:`~insmapper_ros.training.pv_seg.rasterise_pv`),
+            else None.
     """
 
     images: torch.Tensor
@@ -48,6 +53,7 @@ class Sample:
     targets: Targets
     index: int
     bev_mask: torch.Tensor | None = None
+    pv_mask: torch.Tensor | None = None
 
 
 def collate(samples: Sequence[Sample]) -> tuple[torch.Tensor, torch.Tensor, list[Targets]]:
@@ -96,4 +102,9 @@ class BagDataset(FrameCache):
             bev_mask = torch.from_numpy(rasterise_elements(
                 frame.ground_truth, aux.bev_seg_classes, vt.bev_x, vt.bev_y,
                 bev_range_of(self.config.bev_range_m)))
-        return Sample(image_t, projections, targets, index, bev_mask)
+        pv_mask = None
+        if aux.pv_seg_weight:
+            pv_mask = torch.from_numpy(rasterise_pv(
+                frame.ground_truth, projections.numpy(), tuple(image_t.shape[-2:]),
+                self.config.backbone.out_stride))
+        return Sample(image_t, projections, targets, index, bev_mask, pv_mask)

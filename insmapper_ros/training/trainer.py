@@ -17,8 +17,9 @@ Run folder (``out``)::
     checkpoints/step_XXXXXXX.state.pt      optimizer, step, torch RNG states
     model.safetensors              the final model
 
-Optional MapTRv2 aid: with ``aux.bev_seg_classes`` > 0 in the model config, ``loss_seg``
-(:mod:`insmapper_ros.training.bev_seg`) joins the total; with ``aux.one_to_many_groups`` > 0,
+Optional MapTRv2 aids: with ``aux.bev_seg_classes`` > 0 in the model config, ``loss_seg``
+(:mod:`insmapper_ros.training.bev_seg`) joins the total; with ``aux.pv_seg_weight`` > 0,
+``loss_pv_seg`` (:mod:`insmapper_ros.training.pv_seg`) does; with ``aux.one_to_many_groups`` > 0,
 the ``o2m.*`` losses of the one-to-many queries (:mod:`insmapper_ros.training.one_to_many`)
 and their weighted sum ``o2m.loss`` do.
 
@@ -49,7 +50,7 @@ from insmapper_ros.model.checkpoint import save_checkpoint as save_model
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.mapper import cpu_has_fast_bf16
-from insmapper_ros.model.outputs import ModelOutput
+from insmapper_ros.model.outputs import PV_SEG, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.training.augment import grid_mask
 from insmapper_ros.training.bev_seg import bev_seg_loss
@@ -59,10 +60,11 @@ from insmapper_ros.training.distributed import DistInfo, barrier, unwrap, wrap_m
 from insmapper_ros.training.feature_cache import BackboneFeatureCache, freeze_backbone
 from insmapper_ros.training.losses import SetCriterion
 from insmapper_ros.training.one_to_many import OneToManyCriterion
+from insmapper_ros.training.pv_seg import pv_seg_loss
 from insmapper_ros.training.schedule import build_optimizer, set_lr
 
 # State-dict prefixes of the optional convergence aids, which --init may add or drop.
-AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.')
+AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.', 'pv_seg_head.')
 # --init across configs: the sections that may differ, and the tensors that must fit regardless
 INIT_MODULE_SECTIONS = ('preset', 'num_classes', 'queries', 'decoder', 'aux')
 IMAGE_PATHWAY_PREFIXES = ('backbone.', 'neck.', 'view_transform.')
@@ -293,9 +295,9 @@ class Trainer:
         warm-up), unlike :meth:`load`. Two cases:
 
         - The configs are equal except for ``aux`` (the convergence aids): the aids' own tensors
-          (``one_to_many.*``, ``bev_seg_head.*``) keep their fresh initialisation when the
-          checkpoint lacks them and are dropped when this model has none; every other tensor
-          must be there with its shape.
+          (``one_to_many.*``, ``bev_seg_head.*``, ``pv_seg_head.*``) keep their fresh
+          initialisation when the checkpoint lacks them and are dropped when this model has
+          none; every other tensor must be there with its shape.
         - The configs differ in the query, decoder and head sections only (:data:`INIT_MODULE_
           SECTIONS`; e.g. an imported MapTR checkpoint into InsMapper with its inner-instance
           modules on, or another class count): the image pathway (input, backbone, neck, view
@@ -396,6 +398,11 @@ class Trainer:
             masks = torch.stack([s.bev_mask for s in samples])
             losses['loss_seg'] = bev_seg_loss(output.extras['bev_seg'], masks)
             losses['loss'] = losses['loss'] + losses['loss_seg']
+        if PV_SEG in output.extras:
+            masks = torch.stack([s.pv_mask for s in samples])
+            losses['loss_pv_seg'] = pv_seg_loss(output.extras[PV_SEG], masks,
+                                                self.model_config.aux.pv_seg_weight)
+            losses['loss'] = losses['loss'] + losses['loss_pv_seg']
         if self.one_to_many is not None:
             losses.update(self.one_to_many(floated, targets))
             losses['loss'] = losses['loss'] + losses['o2m.loss']
