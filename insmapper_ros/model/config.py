@@ -36,6 +36,7 @@ from insmapper_ros.errors import ConfigError
 QUERY_SCHEMES = ('basic', 'hierarchical', 'hybrid')
 QUERY_FUSIONS = ('none', 'mean', 'ffn', 'attention')
 AGGREGATIONS = ('off', 'vanilla', 'inner')
+DECODER_SELF_ATTENTIONS = ('full', 'decoupled', 'across_instances')
 AGGREGATION_POSITIONS = ('after_cross', 'before_cross')
 RESNET_DEPTHS = (18, 34, 50, 101)
 BACKBONES = ('resnet', 'efficientnet_lite0')
@@ -233,6 +234,15 @@ class DecoderConfig:
         self_attn_weight_dropout: apply ``dropout`` to the self-attention weights in training
             (paper, MapTR). False keeps the residual dropout but lets PyTorch run its fused
             attention kernel over the Q*P point queries (small_lite steps 1.7x faster on CPU).
+        self_attention: what the decoder self-attention attends over. ``full`` (paper,
+            MapTR): all Q*P point queries, quadratic in Q*P. ``decoupled`` (MapTRv2): across
+            the Q instances at each point index, then within each instance over its P points,
+            two attentions (the second adds ``self_attn_intra`` and ``norm_self_intra``).
+            ``across_instances`` **[our choice]**: only the first of the two, with the
+            weights of ``full`` (no new tensors), leaving the within-instance exchange to the
+            inner-instance query fusion and feature aggregation. Attention pairs: (QP)^2 for
+            ``full``, PQ^2 + QP^2 for ``decoupled``, PQ^2 for ``across_instances`` (Q 60, P
+            20: 15x and 20x fewer; docs/model.md, "Decoder self-attention").
     """
 
     num_layers: int = 6
@@ -243,6 +253,7 @@ class DecoderConfig:
     aggregation_position: str = 'after_cross'
     blocking_epsilon: float = 0.1
     self_attn_weight_dropout: bool = True
+    self_attention: str = 'full'
 
     def __post_init__(self) -> None:
         """Validate the counts, the alternatives and epsilon."""
@@ -254,6 +265,7 @@ class DecoderConfig:
         _check_choice('decoder.aggregation', self.aggregation, AGGREGATIONS)
         _check_choice('decoder.aggregation_position', self.aggregation_position,
                       AGGREGATION_POSITIONS)
+        _check_choice('decoder.self_attention', self.self_attention, DECODER_SELF_ATTENTIONS)
         if not 0.0 <= self.blocking_epsilon < 1.0:
             raise ConfigError(f'decoder.blocking_epsilon = {self.blocking_epsilon!r} '
                               'must be in [0, 1)')

@@ -3,6 +3,8 @@
 Each layer (post-norm): self-attention over all Q*P queries -> deformable cross-attention on the
 BEV -> inner-instance feature aggregation -> FFN; the aggregation moves before the
 cross-attention with ``aggregation_position = 'before_cross'`` and is absent with ``off``.
+The self-attention can instead run across the Q instances at each point index (and, MapTRv2's
+``decoupled``, then within each instance): ``decoder.self_attention``.
 After each layer its regression head adds an offset to the inverse-sigmoid of the current
 reference points; the sigmoid of that is the layer's prediction and, detached, the next layer's
 reference (MapTR / Deformable-DETR box refinement).
@@ -13,7 +15,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from insmapper_ros.errors import ConfigError
 from insmapper_ros.model.aggregation import FeatureAggregation
+from insmapper_ros.model.config import DECODER_SELF_ATTENTIONS
 from insmapper_ros.model.deformable_attention import DeformableAttention
 from insmapper_ros.model.heads import RegressionHead, full_precision, inverse_sigmoid
 
@@ -33,18 +37,37 @@ class DecoderLayer(nn.Module):
             (MapTR-nano: 4 self-attention heads, 8 cross-attention heads); 0 = ``num_heads``.
         self_attn_weight_dropout: apply ``dropout`` to the self-attention weights too (False:
             PyTorch's fused attention kernel runs in training).
+        self_attention: ``full`` (all Q*P queries), ``across_instances`` (the Q instances at
+            each point index) or ``decoupled`` (across instances, then within each instance
+            over its P points with ``self_attn_intra``; MapTRv2).
+        points_per_instance: P, needed by ``across_instances`` and ``decoupled``.
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, num_heads: int, num_points: int,
                  aggregation: FeatureAggregation | None, aggregation_before_cross: bool,
                  dropout: float, self_attn_heads: int = 0,
-                 self_attn_weight_dropout: bool = True) -> None:
+                 self_attn_weight_dropout: bool = True, self_attention: str = 'full',
+                 points_per_instance: int = 0) -> None:
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(
-            embed_dims, self_attn_heads or num_heads,
-            dropout=dropout if self_attn_weight_dropout else 0.0, batch_first=True)
+        if self_attention not in DECODER_SELF_ATTENTIONS:
+            raise ConfigError(f'decoder self-attention {self_attention!r} is not one of '
+                              f'{DECODER_SELF_ATTENTIONS}')
+        if self_attention != 'full' and points_per_instance <= 0:
+            raise ConfigError(f'decoder self-attention {self_attention!r} needs the points per '
+                              f'instance, got {points_per_instance!r}')
+        self.self_attention = self_attention
+        self.points_per_instance = points_per_instance
+        attn_dropout = dropout if self_attn_weight_dropout else 0.0
+        self.self_attn = nn.MultiheadAttention(embed_dims, self_attn_heads or num_heads,
+                                               dropout=attn_dropout, batch_first=True)
         self.self_dropout = nn.Dropout(dropout)
         self.norm_self = nn.LayerNorm(embed_dims)
+        self.self_attn_intra = self.norm_self_intra = None
+        if self_attention == 'decoupled':
+            self.self_attn_intra = nn.MultiheadAttention(
+                embed_dims, self_attn_heads or num_heads, dropout=attn_dropout,
+                batch_first=True)
+            self.norm_self_intra = nn.LayerNorm(embed_dims)
         self.cross_attn = DeformableAttention(embed_dims, num_heads, num_points, dropout)
         self.norm_cross = nn.LayerNorm(embed_dims)
         self.aggregation = aggregation
@@ -54,6 +77,36 @@ class DecoderLayer(nn.Module):
                                  nn.Dropout(dropout), nn.Linear(ffn_dims, embed_dims),
                                  nn.Dropout(dropout))
         self.norm_ffn = nn.LayerNorm(embed_dims)
+
+    def _self_attend(self, content: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
+        """The self-attention block(s) with residual and norm, (B, Q*P, d) -> (B, Q*P, d)."""
+        if self.self_attention == 'full':
+            qk = content + query_pos
+            attn = self.self_attn(qk, qk, content, need_weights=False)[0]
+            return self.norm_self(content + self.self_dropout(attn))
+        batch, total, dims = content.shape
+        points = self.points_per_instance
+        instances = total // points
+
+        def across(x: torch.Tensor) -> torch.Tensor:
+            # (B, Q*P, d) -> (B*P, Q, d): one sequence of the Q instances per point index
+            return x.reshape(batch, instances, points, dims).transpose(1, 2).reshape(
+                batch * points, instances, dims)
+
+        seq, pos = across(content), across(query_pos)
+        qk = seq + pos
+        attn = self.self_attn(qk, qk, seq, need_weights=False)[0]
+        attn = attn.reshape(batch, points, instances, dims).transpose(1, 2).reshape(
+            batch, total, dims)
+        content = self.norm_self(content + self.self_dropout(attn))
+        if self.self_attn_intra is None:
+            return content
+        # (B, Q*P, d) -> (B*Q, P, d): one sequence of its P points per instance
+        seq = content.reshape(batch * instances, points, dims)
+        qk = seq + query_pos.reshape(batch * instances, points, dims)
+        attn = self.self_attn_intra(qk, qk, seq, need_weights=False)[0].reshape(
+            batch, total, dims)
+        return self.norm_self_intra(content + self.self_dropout(attn))
 
     def _aggregate(self, content: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
         if self.aggregation is None:
@@ -74,9 +127,7 @@ class DecoderLayer(nn.Module):
         Returns:
             (B, Q*P, d).
         """
-        qk = content + query_pos
-        attn = self.self_attn(qk, qk, content, need_weights=False)[0]
-        content = self.norm_self(content + self.self_dropout(attn))
+        content = self._self_attend(content, query_pos)
         if self.aggregation_before_cross:
             content = self._aggregate(content, query_pos)
         content = self.norm_cross(self.cross_attn(content, query_pos, bev, bev_shape,

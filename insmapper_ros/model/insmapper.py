@@ -269,7 +269,8 @@ def build_model(config: ModelConfig) -> InsMapper:
         layers.append(DecoderLayer(d, config.ffn_dims, dec.num_heads, dec.num_points,
                                    aggregation, dec.aggregation_position == 'before_cross',
                                    config.dropout, dec.self_attn_heads,
-                                   dec.self_attn_weight_dropout))
+                                   dec.self_attn_weight_dropout, dec.self_attention,
+                                   q.num_points))
     decoder = MapDecoder(layers, [RegressionHead(d) for _ in range(dec.num_layers)])
     cls_heads = [ClassificationHead(d, config.num_classes) for _ in range(dec.num_layers)]
     bev_seg = (BevSegmentationHead(d, config.aux.bev_seg_classes)
