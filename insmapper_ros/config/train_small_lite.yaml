@@ -7,7 +7,13 @@
 # lr 1.5e-3 and clip 150 were picked on the eight-frame test (benchmarks/eight_frame.py): the
 # gradient norm runs at 40-130 under this recipe, so MapTR's clip of 35 clipped every step.
 # The backbone is pretrained: lr x 0.1 keeps its ImageNet features while the rest catches up.
-model: small_lite
+# The decoder's self-attention runs across the instances at each point index
+# (decoder.self_attention: across_instances, docs/model.md "Decoder self-attention"): the same
+# tensors as the paper's full attention over all point queries, about 0.65x the frame time.
+model:
+  preset: small_lite
+  decoder:
+    self_attention: across_instances
 train:
   lr: 1.5e-3
   weight_decay: 0.01
