@@ -11,7 +11,9 @@ alone is memorised by any recipe, so this measures how well the images drive the
 
 The schedule is the recipe's (lr, clip, precision, backbone lr) with ``--steps`` steps, a warm-up
 of ``--warmup`` steps and the cosine over ``--steps``; ``--set key=value`` overrides a train field
-(``--set lr=3e-3``). Prints one line per evaluation and the wall time.
+(``--set lr=3e-3``). ``--heldout DIR`` also scores the trained model on the frames of the bags
+under DIR (e.g. ``insmapper make-worlds --seeds 200000:200008 --poses 1 --out DIR``: scenes it
+never saw). Prints one line per evaluation and the wall time.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ def _parse_override(text: str) -> tuple[str, str]:
 
 def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         worlds: Path | None = None, overrides: dict[str, str] | None = None,
-        seed: int = 0) -> dict[str, float]:
+        seed: int = 0, heldout: Path | None = None) -> dict[str, float]:
     """Train a recipe on the eight frames and score it on them.
 
     Args:
@@ -46,9 +48,11 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
             None or missing).
         overrides: train-config fields as strings, parsed with the field's type.
         seed: train.seed (weights, sample order, augmentation).
+        heldout: a folder of bags to score the trained model on as well.
 
     Returns:
-        ``map``, per-class ``ap_<name>``, ``seconds`` (training wall time) and ``s_per_step``.
+        ``map``, per-class ``ap_<name>``, ``seconds`` (training wall time) and ``s_per_step``;
+        with ``heldout`` also ``heldout_map`` and ``heldout_frames``.
     """
     import dataclasses
 
@@ -99,7 +103,14 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         trainer.train()
         seconds = time.perf_counter() - start
         result = validate(trainer.model, dataset, torch.device('cpu'))
+        held = None
+        if heldout is not None:
+            held_set = BagDataset(expand_bags([heldout]), model_config, Path(tmp) / 'cache')
+            held = (validate(trainer.model, held_set, torch.device('cpu')).mean_ap,
+                    len(held_set))
     scores = {'map': result.mean_ap, 'seconds': seconds, 's_per_step': seconds / steps}
+    if held is not None:
+        scores['heldout_map'], scores['heldout_frames'] = held
     for name, ap in zip(result.class_names, result.ap_per_class, strict=True):
         scores[f'ap_{name}'] = float(ap)
     return scores
@@ -116,15 +127,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--worlds', type=Path, default=None,
                         help='keep the rendered worlds here (reused on the next run)')
+    parser.add_argument('--heldout', type=Path, default=None,
+                        help='also score the trained model on the bags under this folder')
     parser.add_argument('--set', dest='overrides', action='append', type=_parse_override,
                         default=[], metavar='KEY=VALUE', help='override a train field')
     args = parser.parse_args(argv)
     scores = run(args.config, args.steps, args.warmup, args.threads, args.worlds,
-                 dict(args.overrides), args.seed)
+                 dict(args.overrides), args.seed, args.heldout)
     per_class = ' '.join(f'{k[3:]} {v:.3f}' for k, v in scores.items() if k.startswith('ap_'))
     sets = ' '.join(f'{k}={v}' for k, v in args.overrides)
+    held = (f'; held-out mAP {scores["heldout_map"]:.3f} ({scores["heldout_frames"]} frames)'
+            if 'heldout_map' in scores else '')
     print(f'{args.config} {sets} steps {args.steps} seed {args.seed}: mAP {scores["map"]:.3f} '
-          f'({per_class}); {scores["seconds"]:.0f} s, {scores["s_per_step"]:.2f} s/step, '
+          f'({per_class}){held}; {scores["seconds"]:.0f} s, {scores["s_per_step"]:.2f} s/step, '
           f'{args.threads} thread(s)')
     return 0
 
