@@ -35,7 +35,9 @@ def torch_outputs(model, inputs):
     return logits.numpy(), points.numpy()
 
 
-@pytest.mark.parametrize('config', [tiny_config(), lite_config()], ids=['resnet', 'lite'])
+@pytest.mark.parametrize('config', [tiny_config(), lite_config(),
+                                    tiny_config(self_attention='across_instances')],
+                         ids=['resnet', 'lite', 'across_instances'])
 def test_onnxruntime_matches_pytorch(config, tmp_path):
     model = trained_looking(config)
     path = export_onnx(model, tmp_path / 'model.onnx')
