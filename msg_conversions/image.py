@@ -14,18 +14,18 @@ downscale than full decode + bilinear resize (``benchmarks/image_decode.py``).
 :func:`image_msg_reduction` says which factor a message will be decoded at,
 :func:`reduced_size` the decoded size and :func:`reduced_intrinsics` its intrinsics.
 
-Pixel-centre convention of the reduction (measured, ``tests/conversions/test_image.py``): libjpeg's
-DCT scaling keeps pixel areas, as ``cv2.INTER_AREA`` does: reduced pixel ``j`` covers full pixels
-``f j .. f j + f - 1``, so a point at continuous position ``u`` (origin at the image's top-left
-corner) moves to ``u / f`` exactly, also for sizes that are not a multiple of ``f`` (the last
-pixel is partial). A Gaussian blob's centroid lands within 0.01 reduced pixels of ``u / f`` at
-1/2, 1/4 and 1/8, where the pixel-centre alternative (``u / f`` with the origin at the first
-pixel's centre) would be off by ``(f - 1) / (2 f)``, 0.25-0.44 pixels. The intrinsics are
-therefore scaled by exactly ``1 / f`` (``fx, cx`` and ``fy, cy``; not by the decoded / full size
-ratio, which differs from ``1 / f`` when the size is not a multiple of ``f``), the convention
-under which :func:`insmapper_ros.model.preprocess.preprocess_frame` scales K for its
-(half-pixel-centred, ``cv2.resize``) letterbox resize, so reduced decoding + that resize gives
-the network the same projection as full decoding + that resize.
+Pixel-centre convention of the reduction (measured; ``tests/node/test_frame.py`` holds the
+tests): libjpeg's DCT scaling keeps pixel areas, as ``cv2.INTER_AREA`` does: reduced pixel ``j``
+covers full pixels ``f j .. f j + f - 1``, so a point at continuous position ``u`` (origin at the
+image's top-left corner) moves to ``u / f`` exactly, also for sizes that are not a multiple of
+``f`` (the last pixel is partial). A Gaussian blob's centroid lands within 0.013 reduced pixels
+of ``u / f`` at 1/2, 1/4 and 1/8, where the pixel-centre alternative (``u / f`` with the origin
+at the first pixel's centre) would be off by ``(f - 1) / (2 f)``, 0.25-0.44 pixels. The
+intrinsics are therefore divided by exactly ``f`` (``fx, cx`` and ``fy, cy``; not scaled by the
+decoded / full size ratio, which differs from ``1 / f`` when the size is not a multiple of
+``f``): the convention in which :func:`insmapper_ros.model.preprocess.preprocess_frame` scales K
+for its (half-pixel-centred, ``cv2.resize``) letterbox resize, so a 3D point still projects
+onto its pixels in the network input after reduced decoding + that resize.
 """
 
 from __future__ import annotations
