@@ -133,8 +133,9 @@ class FrameAssembler:
         decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
         max_pixels: largest CameraInfo ``width * height`` accepted; an image is decoded only at
             its CameraInfo's size, so this bounds the memory one decoded image takes.
-        decode_min_size: (width, height) a JPEG may be reduced to at most while decoding (the
-            network input of a letterbox model); None decodes every image at full size.
+        decode_min_size: (width, height) a reduced JPEG decode must still cover (the network
+            input of a letterbox model, :func:`reduced_decode_size`); None decodes every image
+            at full size.
     """
 
     def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
@@ -143,7 +144,7 @@ class FrameAssembler:
         self._cameras = cameras
         self._extrinsics = extrinsics
         self._max_pixels = max_pixels
-        self.decode_min_size = decode_min_size
+        self._decode_min_size = decode_min_size
         self._lock = threading.Lock()
         self._intrinsics: dict[str, Intrinsics | str] = {}
         self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
@@ -214,7 +215,7 @@ class FrameAssembler:
         except CalibrationError as err:
             raise _Fault('calibration', str(err)) from err
         try:
-            factor = image_msg_reduction(msg, self.decode_min_size)
+            factor = image_msg_reduction(msg, self._decode_min_size)
         except ConversionError as err:
             raise _Fault('decode', str(err)) from err
         return _Checked(camera, msg, model, factor)
@@ -224,7 +225,7 @@ class FrameAssembler:
             return checked, None
         pixels = checked.model.width * checked.model.height
         return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels,
-                                          self.decode_min_size)
+                                          self._decode_min_size)
 
     def _decoded(self, job: tuple[_Checked, Future | None]
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | CameraFault:
@@ -233,7 +234,7 @@ class FrameAssembler:
         try:
             rgb = (future.result() if future is not None
                    else image_msg_to_rgb(checked.msg, model.width * model.height,
-                                         self.decode_min_size))
+                                         self._decode_min_size))
         except ConversionError as err:
             return CameraFault(checked.camera, 'decode', str(err))
         height, width = rgb.shape[:2]
