@@ -20,6 +20,7 @@ output of block 15 (320 channels). Only the blocks up to the requested stride ar
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -49,15 +50,23 @@ _LAST_BLOCK = {16: 10, 32: 15}
 class SameConv2d(nn.Conv2d):
     """A convolution with TensorFlow "same" padding for the input it is given."""
 
+    def same_padding(self, size: Sequence[int]) -> tuple[tuple[int, int], tuple[int, int]]:
+        """``((top, bottom), (left, right))`` zeros for an input of ``size`` = (H, W).
+
+        The output is ``ceil(input / stride)``; an odd total puts the extra row / column on the
+        bottom / right (TensorFlow's rule).
+        """
+        pads = []
+        for length, kernel, stride, dilation in zip(size, self.kernel_size, self.stride,
+                                                    self.dilation, strict=True):
+            total = max((math.ceil(length / stride) - 1) * stride + (kernel - 1) * dilation + 1
+                        - length, 0)
+            pads.append((total // 2, total - total // 2))
+        return pads[0], pads[1]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Pad so that the output is ``ceil(input / stride)``, more on the bottom/right."""
-        pads = []
-        for size, kernel, stride, dilation in zip(x.shape[-2:], self.kernel_size, self.stride,
-                                                  self.dilation, strict=True):
-            total = max((math.ceil(size / stride) - 1) * stride + (kernel - 1) * dilation + 1
-                        - size, 0)
-            pads.append((total // 2, total - total // 2))
-        (top, bottom), (left, right) = pads
+        (top, bottom), (left, right) = self.same_padding(x.shape[-2:])
         if top == bottom and left == right:
             # symmetric (every stride-1 convolution): the convolution pads without a copy of
             # the input, 2-3x faster on CPU for the depthwise ones (docs/model.md "Fast path")
@@ -101,6 +110,13 @@ def _zero_pad(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> 
     return out
 
 
+def _relu6() -> nn.Module:
+    # in place: a fresh output tensor per activation costs more than the clamp in fp32. A
+    # module, not F.relu6, so that the inference copy can fuse it into the convolution before
+    # it (insmapper_ros/model/fused_conv.py).
+    return nn.ReLU6(inplace=True)
+
+
 class MBConvBlock(nn.Module):
     """Inverted residual: 1x1 expand, depthwise k x k, 1x1 project; skip when shapes match."""
 
@@ -112,18 +128,19 @@ class MBConvBlock(nn.Module):
         if self.expand:
             self._expand_conv = SameConv2d(in_channels, hidden, 1, bias=False)
             self._bn0 = nn.BatchNorm2d(hidden, **_BN)
+            self._relu0 = _relu6()
         self._depthwise_conv = SameConv2d(hidden, hidden, kernel, stride, groups=hidden,
                                           bias=False)
         self._bn1 = nn.BatchNorm2d(hidden, **_BN)
+        self._relu1 = _relu6()
         self._project_conv = SameConv2d(hidden, out_channels, 1, bias=False)
         self._bn2 = nn.BatchNorm2d(out_channels, **_BN)
         self.skip = stride == 1 and in_channels == out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C_in, H, W) -> (B, C_out, H / stride, W / stride)."""
-        # in place: a fresh output tensor per activation costs more than the clamp in fp32
-        out = F.relu6(self._bn0(self._expand_conv(x)), inplace=True) if self.expand else x
-        out = F.relu6(self._bn1(self._depthwise_conv(out)), inplace=True)
+        out = self._relu0(self._bn0(self._expand_conv(x))) if self.expand else x
+        out = self._relu1(self._bn1(self._depthwise_conv(out)))
         out = self._bn2(self._project_conv(out))
         return out + x if self.skip else out
 
@@ -152,6 +169,7 @@ class EfficientNetLite0(FreezableBackbone):
         self.norm_eval = norm_eval
         self._conv_stem = SameConv2d(3, 32, 3, 2, bias=False)
         self._bn0 = nn.BatchNorm2d(32, **_BN)
+        self._relu0 = _relu6()
         blocks: list[nn.Module] = []
         self._stage_of_block: list[int] = []
         for stage, (repeats, kernel, stride, expand, c_in, c_out) in enumerate(_STAGES):
@@ -174,7 +192,7 @@ class EfficientNetLite0(FreezableBackbone):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) images normalised as ``(x - 127) / 128`` -> (B, C, H / s, W / s)."""
-        x = F.relu6(self._bn0(self._conv_stem(images)), inplace=True)
+        x = self._relu0(self._bn0(self._conv_stem(images)))
         for block in self._blocks:
             x = block(x)
         return x

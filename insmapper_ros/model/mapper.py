@@ -21,10 +21,12 @@ elsewhere; :attr:`MapPredictor.precision` is the one chosen, and it is logged.
 
 Fast path (``fast=True``, the default; docs/model.md "Fast path"): the predictor runs an inference
 copy of the network (:func:`inference_model`) with every BatchNorm folded into the convolution
-before it and the GKT rig cache on (the projection-derived gather plan is reused while the
-calibration is unchanged), feeds it channels-last images and runs it under
-``torch.inference_mode``. :attr:`MapPredictor.model` stays the unmodified network (checkpoints are
-saved from it). ``fast=False`` is the plain path the fast one is tested against.
+before it, on CPU the EfficientNet-Lite0 convolutions and their ReLU6 fused into single oneDNN
+calls (:func:`fuse_convolutions`, :mod:`insmapper_ros.model.fused_conv`) and the GKT rig cache on
+(the projection-derived gather plan is reused while the calibration is unchanged), feeds it
+channels-last images and runs it under ``torch.inference_mode``. :attr:`MapPredictor.model`
+stays the unmodified network (checkpoints are saved from it). ``fast=False`` is the plain path the
+fast one is tested against.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ from insmapper_ros.map_element import MapElement
 from insmapper_ros.model.bev_frame import BevFrame
 from insmapper_ros.model.checkpoint import load_model
 from insmapper_ros.model.config import ModelConfig
+from insmapper_ros.model.efficientnet import SameConv2d
+from insmapper_ros.model.fused_conv import FusedConv2d, onednn_fusion_available
 from insmapper_ros.model.insmapper import InsMapper, build_model
 from insmapper_ros.model.maptr_encoder import single_frame_can_bus
 from insmapper_ros.model.outputs import ModelOutput
@@ -157,19 +161,66 @@ def fold_batch_norms(module: nn.Module) -> int:
     return folded
 
 
-def inference_model(model: InsMapper) -> InsMapper:
-    """An eval-mode copy of ``model`` for the fast path: BatchNorm folded, GKT rig cache on.
+# Module class name -> (convolution, folded BatchNorm, activation or None) attribute triples
+# whose forward is activation(bn(conv(x))): fused into one FusedConv2d once bn is folded.
+_CONV_ACTIVATION_TRIPLES: dict[str, tuple[tuple[str, str, str | None], ...]] = {
+    'EfficientNetLite0': (('_conv_stem', '_bn0', '_relu0'),),
+    'MBConvBlock': (('_expand_conv', '_bn0', '_relu0'), ('_depthwise_conv', '_bn1', '_relu1'),
+                    ('_project_conv', '_bn2', None)),
+}
 
-    ``model`` itself is not changed. The copy computes the same function up to float rounding
-    (tests/model/test_fast_path.py states the tolerance).
+
+def fuse_convolutions(module: nn.Module) -> int:
+    """Replace each folded EfficientNet-Lite0 convolution and its ReLU6 by a FusedConv2d.
+
+    In place, after :func:`fold_batch_norms`: a convolution whose BatchNorm was folded
+    (``nn.Identity``) becomes a :class:`~insmapper_ros.model.fused_conv.FusedConv2d` with the
+    ReLU6 that followed it (the ReLU6 becomes ``nn.Identity``), or with none for the 1x1 project
+    convolutions. Nothing is replaced when this torch has no oneDNN
+    (:func:`~insmapper_ros.model.fused_conv.onednn_fusion_available`) or a convolution's weight
+    is not on the CPU; a FusedConv2d itself runs the wrapped convolution under autograd,
+    tracing and export.
+
+    Returns:
+        the number of convolutions replaced.
+    """
+    if not onednn_fusion_available():
+        return 0
+    fused = 0
+    for parent in list(module.modules()):
+        for conv_name, bn_name, act_name in _CONV_ACTIVATION_TRIPLES.get(type(parent).__name__,
+                                                                         ()):
+            conv = getattr(parent, conv_name, None)
+            act = None if act_name is None else getattr(parent, act_name, None)
+            if (not isinstance(conv, SameConv2d) or conv.weight.device.type != 'cpu'
+                    or conv.dilation != (1, 1)
+                    or not isinstance(getattr(parent, bn_name, None), nn.Identity)
+                    or (act_name is not None and not isinstance(act, nn.ReLU6))):
+                continue
+            setattr(parent, conv_name, FusedConv2d(conv, None if act is None else 'relu6'))
+            if act is not None:
+                setattr(parent, act_name, nn.Identity())
+            fused += 1
+    return fused
+
+
+def inference_model(model: InsMapper) -> InsMapper:
+    """An eval-mode copy of ``model`` for the fast path.
+
+    BatchNorm folded (:func:`fold_batch_norms`), on CPU the EfficientNet-Lite0 convolutions
+    fused with their ReLU6 (:func:`fuse_convolutions`), GKT rig cache on. ``model`` itself is
+    not changed. The copy computes the same function up to float rounding
+    (tests/model/test_fast_path.py and tests/model/test_fused_conv.py state the tolerances).
     """
     fast = copy.deepcopy(model).eval()
     for param in fast.parameters():
         param.requires_grad_(False)
     with torch.no_grad():
         folded = fold_batch_norms(fast)
+    fused = fuse_convolutions(fast)
     left = sum(isinstance(m, nn.BatchNorm2d) for m in fast.modules())
-    _LOG.debug('fast path: %d BatchNorm layers folded, %d left', folded, left)
+    _LOG.debug('fast path: %d BatchNorm layers folded, %d left; %d convolutions fused', folded,
+               left, fused)
     fast.view_transform.rig_cache = True
     return fast
 
