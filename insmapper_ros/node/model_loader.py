@@ -24,10 +24,11 @@ _LOG = logging.getLogger(__name__)
 class PredictorLike(Protocol):
     """What the node calls: one synchronised frame in, map elements in ``base_link`` out.
 
-    A :class:`~insmapper_ros.model.mapper.MapPredictor` also has ``config`` (its ``bev_frame`` and
-    ``num_classes``), a settable ``base_from_bev`` and ``uses_can_bus``; the node uses them when
-    present (then ``predict`` also takes ``can_bus=``) and treats a predictor without them as one
-    that predicts the four classes in base_link with no can_bus input.
+    A :class:`~insmapper_ros.model.mapper.MapPredictor` also has ``config`` (its ``bev_frame``,
+    ``num_classes`` and ``input``), a settable ``base_from_bev`` and ``uses_can_bus``; the node
+    uses them when present (then ``predict`` also takes ``can_bus=``) and treats a predictor
+    without them as one that predicts the four classes in base_link with no can_bus input, from
+    full-size images (no reduced JPEG decoding without ``config.input``).
     """
 
     def predict(self, images: list[np.ndarray], intrinsics: list[np.ndarray],

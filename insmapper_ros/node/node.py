@@ -143,9 +143,8 @@ class InsMapperNode(Node):
                                              max_lead_s=p.sync_max_lead_s))
         self._sync_lock = threading.Lock()
         # A letterbox model's input size bounds the JPEG decode (docs/model.md, "Fast path").
-        model_config = getattr(self._loaded.predictor, 'config', None)
-        decode_min_size = (reduced_decode_size(model_config.input)
-                           if p.input_reduced_decode and model_config is not None else None)
+        model_input = getattr(getattr(self._loaded.predictor, 'config', None), 'input', None)
+        decode_min_size = reduced_decode_size(model_input) if p.input_reduced_decode else None
         self._assembler = FrameAssembler(p.cameras, self._extrinsics,
                                          decode_threads=min(len(p.cameras), os.cpu_count() or 1),
                                          max_pixels=p.input_max_image_pixels,
