@@ -2,9 +2,10 @@
 
 The fused backbone must give the BatchNorm-folded plain backbone's output: within float rounding
 in fp32 (the plain fp32 depthwise convolutions use another kernel) and within a few bf16 steps
-under bf16 autocast (measured: identical), on even and odd input sizes (odd ones make the
-stride-2 "same" paddings symmetric, even ones asymmetric). Under autograd and tracing it runs
-the wrapped convolution; without oneDNN nothing is fused.
+under bf16 autocast (measured: identical; bf16 and fp32 differ by 0.02 of the output's scale),
+on even and odd input sizes (odd ones make the stride-2 "same" paddings symmetric, even ones
+asymmetric). Under autograd and tracing it runs the wrapped convolution; without oneDNN nothing
+is fused.
 """
 
 from __future__ import annotations
@@ -122,9 +123,10 @@ def test_autograd_and_tracing_run_the_wrapped_convolution():
 
 
 @needs_onednn
-def test_a_changed_weight_is_repacked():
+@pytest.mark.parametrize('kernel', [1, 3])
+def test_a_changed_weight_is_repacked(kernel):
     torch.manual_seed(0)
-    fused = FusedConv2d(SameConv2d(4, 6, 3, 1), None)
+    fused = FusedConv2d(SameConv2d(4, 6, kernel, 1), None)
     x = torch.randn(1, 4, 8, 8)
     with torch.no_grad():
         first = fused(x)
