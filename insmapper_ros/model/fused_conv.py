@@ -117,8 +117,7 @@ class FusedConv2d(nn.Module):
         size gives the same result, oneDNN reorders the weight again for it.
         """
         weight, bias = self.conv.weight, self.conv.bias
-        state = (id(weight), weight._version,
-                 *(() if bias is None else (id(bias), bias._version)))
+        state = (*_identity(weight), *(() if bias is None else _identity(bias)))
         if state != self._weights_state:
             self._weights.clear()
             self._weights_state = state
@@ -132,8 +131,28 @@ class FusedConv2d(nn.Module):
             self._weights[key] = (packed, None if bias is None else bias.detach().to(dtype))
         return self._weights[key]
 
+    def __getstate__(self) -> dict:
+        """The module's state without the packed weights, for ``copy.deepcopy`` and pickling.
+
+        Packed weights are opaque oneDNN tensors (no storage to copy or save); a copy packs its
+        own on its first call.
+        """
+        state = self.__dict__.copy()
+        state['_weights'] = {}
+        state['_weights_state'] = ()
+        return state
+
     def _apply(self, fn, recurse=True):  # nn.Module's signature
         # .to(), .float(), .cuda(), ... may replace the weights' storage in place: repack
         self._weights.clear()
         self._weights_state = ()
         return super()._apply(fn, recurse)
+
+
+def _identity(tensor: torch.Tensor) -> tuple[int, int]:
+    """``(id, version counter)`` of a weight, to notice a replaced or changed one.
+
+    An inference tensor (made under ``torch.inference_mode``) has no version counter: -1, so
+    only its replacement is noticed, not an in-place change.
+    """
+    return id(tensor), -1 if tensor.is_inference() else tensor._version

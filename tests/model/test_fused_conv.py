@@ -136,6 +136,21 @@ def test_a_changed_weight_is_repacked(kernel):
     assert (second - first).abs().max() > 0.1
 
 
+@needs_onednn
+def test_a_used_fused_conv_can_be_copied_and_saved(tmp_path):
+    torch.manual_seed(0)
+    fused = FusedConv2d(SameConv2d(4, 6, 3, 2), 'relu6')
+    x = torch.randn(1, 4, 10, 12)
+    with torch.inference_mode(), torch.autocast('cpu', dtype=torch.bfloat16):
+        expected = fused(x)
+        assert fused._weights  # packed
+        torch.testing.assert_close(copy.deepcopy(fused)(x), expected, atol=0, rtol=0)
+    torch.save(fused, tmp_path / 'fused.pt')
+    loaded = torch.load(tmp_path / 'fused.pt', weights_only=False)
+    with torch.inference_mode(), torch.autocast('cpu', dtype=torch.bfloat16):
+        torch.testing.assert_close(loaded(x), expected, atol=0, rtol=0)
+
+
 def test_fused_conv_refuses_an_unknown_activation():
     with pytest.raises(ValueError, match="activation = 'gelu'"):
         FusedConv2d(SameConv2d(4, 6, 3), 'gelu')
