@@ -9,7 +9,7 @@
     input:
       qos: sensor_data                     # sensor_data (best effort) | reliable (docs/node.md)
       max_image_pixels: 16777216           # largest CameraInfo width x height (4096 x 4096)
-      reduced_decode: true                 # JPEGs at 1/2-1/8 when that covers the model input
+      reduced_decode: true                 # JPEGs at 1/2-1/8 when that covers 2x the model input
     frame_id: base_link
     calibration:
       source: tf                           # tf (/tf_static) | file

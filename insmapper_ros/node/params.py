@@ -66,9 +66,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'Largest CameraInfo width x height accepted; images are checked against their '
               'CameraInfo size from the JPEG / PNG header before decoding.'),
     ParamSpec('input.reduced_decode', True,
-              'Decode JPEGs at 1/2, 1/4 or 1/8 of their size when that still covers the input '
-              'of a letterbox model (intrinsics scaled to match; about 2-3x faster for '
-              '1600x900); false decodes at full size. Raw images, PNGs and MapTR models always '
+              'Decode JPEGs at 1/2, 1/4 or 1/8 of their size when that still covers twice the '
+              'input of a letterbox model (intrinsics scaled to match; 1600x900 at 1/2 about 2x '
+              'faster); false decodes at full size. Raw images, PNGs and MapTR models always '
               'decode at full size.'),
     ParamSpec('calibration.source', 'tf',
               "'tf': base_link <- <camera>_optical from /tf_static; 'file': calibration.file."),

@@ -54,11 +54,15 @@ ExtrinsicsLookup = Callable[[str], np.ndarray]
 
 
 def reduced_decode_size(input_config: InputConfig | None) -> tuple[int, int] | None:
-    """The ``decode_min_size`` for a model's input: its (width, height), or None.
+    """The ``decode_min_size`` for a model's input: twice its (width, height), or None.
 
     A letterbox model scales every image into its input by ``min(H / h, W / w)``
-    (:func:`~insmapper_ros.model.preprocess.preprocess_frame`), so a decoded image that covers
-    W x H loses nothing the network sees. MapTR's ``fixed_scale`` presets resize by a fixed
+    (:func:`~insmapper_ros.model.preprocess.preprocess_frame`). A decoded image that only just
+    covers W x H is smoother than the full decode + bilinear resize the models are trained on
+    and cost 0.004 mAP on the sample bag (800x450 at 1/2 for a 320x176 input); at least twice
+    the input in each direction keeps the training-time look (1600x900 at 1/2 for
+    ``small_lite``: the same or better mAP on a 1600x900 bag, 86 % of the decode saving;
+    docs/model.md, "Fast path"). MapTR's ``fixed_scale`` presets resize by a fixed
     factor of the image they get (0.2 or 0.5): a reduced image would change their input size,
     so they decode at full size (None), as does a predictor without a config.
 
@@ -68,7 +72,7 @@ def reduced_decode_size(input_config: InputConfig | None) -> tuple[int, int] | N
     """
     if input_config is None or input_config.resize != 'letterbox':
         return None
-    return input_config.width, input_config.height
+    return 2 * input_config.width, 2 * input_config.height
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """FrameCache(reduced_decode=True) (`insmapper eval --checkpoint`) decodes as the node does."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +28,22 @@ def decoded_sizes(monkeypatch):
     return sizes
 
 
-def test_reduced_decode_halves_the_sample_bag_for_small_lite_and_keeps_the_geometry(
-        decoded_sizes, tmp_path):
-    """800x450 JPEGs at 1/2 for a 320x176 input; the network's K and image size are unchanged.
+def test_small_lite_decodes_the_sample_bag_at_full_size(decoded_sizes):
+    """800x450 at 1/2 would not cover twice small_lite's 320x176 input: full decode."""
+    frames = FrameCache([SAMPLE_BAG], preset('small_lite'), reduced_decode=True)
+    assert frames.decode_min_size == (640, 352)
+    assert set(decoded_sizes) == {(800, 450)}
 
-    Measured: mean |difference| of the letterboxed images 0.23-1.52 grey levels (mean 0.74);
-    the bound is 4.
+
+def test_reduced_decode_halves_the_sample_bag_for_a_small_input_and_keeps_the_geometry(
+        decoded_sizes, tmp_path):
+    """800x450 JPEGs at 1/2 for a 160x88 input; the network's K and image size are unchanged.
+
+    Measured: mean |difference| of the letterboxed images under 2 grey levels; the bound is 4.
     """
-    config = preset('small_lite')
+    small = preset('small_lite')
+    config = dataclasses.replace(small, input=dataclasses.replace(small.input, width=160,
+                                                                  height=88))
     full = FrameCache([SAMPLE_BAG], config)
     assert set(decoded_sizes) == {(800, 450)}
     decoded_sizes.clear()
@@ -46,7 +55,7 @@ def test_reduced_decode_halves_the_sample_bag_for_small_lite_and_keeps_the_geome
         a, b = full.frame(i), reduced.frame(i)
         np.testing.assert_allclose(b.intrinsics, a.intrinsics, rtol=1e-12)
         for x, y in zip(a.images, b.images, strict=True):
-            assert x.shape == y.shape == (176, 313, 3)
+            assert x.shape == y.shape and x.shape[0] == 88
             assert np.abs(x.astype(int) - y).mean() < 4.0
     # the on-disk cache is its own: a full-decode cache in the same folder is not confused
     decoded_sizes.clear()

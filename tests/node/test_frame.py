@@ -307,11 +307,11 @@ def test_a_decoded_size_other_than_the_reduced_camera_info_size_is_a_size_fault(
     assert 'decoded image is 409x233' in message and '1/2: 205x117' in message
 
 
-def test_reduced_decode_size_is_the_letterbox_input_and_none_for_fixed_scale():
+def test_reduced_decode_size_is_twice_the_letterbox_input_and_none_for_fixed_scale():
     from insmapper_ros.model.config import InputConfig, preset
     from insmapper_ros.online.frame import reduced_decode_size
 
-    assert reduced_decode_size(InputConfig(height=176, width=320)) == (320, 176)
-    assert reduced_decode_size(preset('small_lite').input) == (320, 176)
+    assert reduced_decode_size(InputConfig(height=176, width=320)) == (640, 352)
+    assert reduced_decode_size(preset('small_lite').input) == (640, 352)
     assert reduced_decode_size(preset('maptr_nano').input) is None
     assert reduced_decode_size(None) is None

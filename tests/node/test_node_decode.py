@@ -18,9 +18,9 @@ class LetterboxPredictor(FakePredictor):
 
     def __init__(self, resize: str = 'letterbox') -> None:
         super().__init__()
-        # half the harness's 32x24 images: 1/2 covers it, 1/4 does not
+        # a quarter of the harness's 32x24 images: 1/2 covers twice the input, 1/4 does not
         self.config = SimpleNamespace(
-            input=SimpleNamespace(width=W // 2, height=H // 2, resize=resize),
+            input=SimpleNamespace(width=W // 4, height=H // 4, resize=resize),
             bev_frame='base_link', num_classes=4)
         self.sizes: list[list[tuple[int, int]]] = []
         self.intrinsics: list[list[np.ndarray]] = []
