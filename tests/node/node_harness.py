@@ -233,10 +233,16 @@ def write_params(path: Path, params: dict) -> Path:
 
 
 def start_node(env: dict, params_file: Path) -> subprocess.Popen:
-    """``insmapper_node`` as a process with ``params_file``; stdout and stderr in one text pipe."""
+    """``insmapper_node`` as a process with ``params_file``; stdout and stderr in one text pipe.
+
+    With Python's fault handler on, so that a crash (once seen: SIGSEGV at SIGINT after a
+    lockstep replay, under full-suite load, not reproduced alone) prints every thread's stack
+    into the output the tests show.
+    """
     return subprocess.Popen(
         [sys.executable, '-m', 'insmapper_ros.node.main', '--ros-args', '--params-file',
-         str(params_file)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         str(params_file)], env={**env, 'PYTHONFAULTHANDLER': '1'}, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout_s: float = 30.0) -> tuple[int, str]:
