@@ -178,6 +178,26 @@ def reduced_size(width: int, height: int, factor: int) -> tuple[int, int]:
     return -(-width // factor), -(-height // factor)
 
 
+def decoded_size_mismatch(rgb: np.ndarray, width: int, height: int, factor: int) -> str | None:
+    """Why ``rgb`` is not the ``width`` x ``height`` image decoded at 1 / ``factor``, or None.
+
+    Args:
+        rgb: the decoded (H, W, 3) image.
+        width: the CameraInfo width.
+        height: the CameraInfo height.
+        factor: the decode factor (:func:`image_msg_reduction`).
+
+    Returns:
+        None when the sizes agree, else a message naming both sizes.
+    """
+    expected = reduced_size(width, height, factor)
+    got = rgb.shape[1::-1]
+    if tuple(got) == expected:
+        return None
+    at = f' at 1/{factor}: {expected[0]}x{expected[1]}' if factor > 1 else ''
+    return f'decoded image is {got[0]}x{got[1]} but CameraInfo says {width}x{height}{at}'
+
+
 def jpeg_reduction(width: int, height: int, min_size: tuple[int, int] | None) -> int:
     """The largest factor of :data:`JPEG_REDUCTIONS` whose reduced size covers ``min_size``.
 

@@ -8,7 +8,7 @@ the correspondingly scaled intrinsics; for ``input.resize = fixed_scale`` (MapTR
 normalise before resizing) it keeps the decoded images at their own size. With
 ``reduced_decode`` (what ``insmapper eval`` uses, the node's default ``input.reduced_decode``) a
 JPEG is decoded as the node's frame assembler decodes it, at 1/2, 1/4 or 1/8 where that still
-covers the input of a letterbox model, with its intrinsics divided by the factor
+covers twice the input of a letterbox model, with its intrinsics divided by the factor
 (:func:`insmapper_ros.online.frame.reduced_decode_size`); the default (the training dataset's)
 decodes at full size. With ``cache_dir`` the decoded frames also go to disk, one folder per bag
 keyed by the bag's path, size and modification time, the input size (0 x 0 for raw images),
@@ -46,7 +46,7 @@ from insmapper_ros.model.config import InputConfig, ModelConfig
 from insmapper_ros.model.preprocess import resize_scale
 from insmapper_ros.online.frame import reduced_decode_size
 from insmapper_ros.rig import CameraModel
-from msg_conversions.image import image_msg_reduction, reduced_intrinsics, reduced_size
+from msg_conversions.image import decoded_size_mismatch, image_msg_reduction, reduced_intrinsics
 
 if TYPE_CHECKING:  # read lazily, as _decode does
     from insmapper_ros.bags.frames import BagFrame
@@ -254,14 +254,10 @@ class FrameCache:
         factor = image_msg_reduction(frame.images[cam.name], self.decode_min_size)
         rgb = frame.rgb(cam.name, self.decode_min_size)
         self.decoded_images += 1
-        expected = reduced_size(cam.width, cam.height, factor)
-        if rgb.shape[1::-1] != expected:
-            reduction = f' (at 1/{factor}: {expected[0]}x{expected[1]})' if factor > 1 else ''
-            raise DataError(f'bag {str(bag)!r}: {cam.name} image decodes to '
-                            f'{rgb.shape[1]}x{rgb.shape[0]}, camera_info says '
-                            f'{cam.width}x{cam.height}{reduction}')
-        k = np.asarray(cam.intrinsics, np.float64)
-        return rgb, (k if factor == 1 else reduced_intrinsics(k, factor))
+        mismatch = decoded_size_mismatch(rgb, cam.width, cam.height, factor)
+        if mismatch is not None:
+            raise DataError(f'bag {str(bag)!r}: {cam.name}: {mismatch}')
+        return rgb, reduced_intrinsics(cam.intrinsics, factor)
 
     def _write_cache(self, frames: _BagFrames, folder: Path) -> None:
         tmp = folder.with_name(f'{folder.name}.tmp{os.getpid()}')

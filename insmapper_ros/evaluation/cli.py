@@ -13,8 +13,8 @@ Two sources of predictions:
 - ``--checkpoint CKPT``: run the model over the ``--gt`` bags' frames (decoded and cached by
   :class:`~insmapper_ros.bags.frame_cache.FrameCache`;
   :func:`~insmapper_ros.evaluation.predict.predict_dataset`). JPEGs are decoded as the node
-  decodes them by default (reduced to 1/2, 1/4 or 1/8 where that covers a letterbox model's
-  input, ``input.reduced_decode``), so these numbers and a recording of the node agree;
+  decodes them by default (reduced to 1/2, 1/4 or 1/8 where that covers twice a letterbox
+  model's input, ``input.reduced_decode``), so these numbers and a recording of the node agree;
   ``--full-decode`` decodes at full size, as training and the node with
   ``input.reduced_decode: false`` do.
 

@@ -150,8 +150,9 @@ class InsMapperNode(Node):
                                          max_pixels=p.input_max_image_pixels,
                                          decode_min_size=decode_min_size)
         if decode_min_size is not None:
-            log.info('JPEGs decoded at 1/2, 1/4 or 1/8 where that still covers the model input '
-                     f'{decode_min_size[0]}x{decode_min_size[1]} (input.reduced_decode)')
+            log.info('JPEGs decoded at 1/2, 1/4 or 1/8 where that still covers '
+                     f'{decode_min_size[0]}x{decode_min_size[1]}, twice the model input '
+                     '(input.reduced_decode)')
         self._counters = Counters()
         self._recent_faults = Counters()
         self._last_failure = ''

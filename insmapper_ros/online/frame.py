@@ -14,10 +14,10 @@ ROS-free (the conversions accept rclpy and rosbags messages alike). Bad input ne
 - ``calibration``: intrinsics or extrinsics are non-finite or degenerate.
 
 Reduced decoding (``decode_min_size``): a JPEG is decoded at 1/2, 1/4 or 1/8 of its size when
-that still covers the given size (the network input), 2-3x faster for a 1600x900 camera
-(docs/model.md, "Fast path"); its intrinsics are divided by the factor
-(:func:`msg_conversions.image.reduced_intrinsics`, which says why exactly ``1 / f``). Raw images
-and PNGs are decoded at full size.
+that still covers the given size (twice the network input, :func:`reduced_decode_size`), about
+2x faster for a 1600x900 camera at 1/2 (docs/model.md, "Fast path"); its intrinsics are
+divided by the factor (:func:`msg_conversions.image.reduced_intrinsics`, which says why exactly
+``1 / f``). Raw images and PNGs are decoded at full size.
 """
 
 from __future__ import annotations
@@ -37,11 +37,11 @@ from msg_conversions.camera_info import Intrinsics, camera_info_to_intrinsics
 from msg_conversions.errors import ConversionError
 from msg_conversions.image import (
     DEFAULT_MAX_PIXELS,
+    decoded_size_mismatch,
     image_msg_reduction,
     image_msg_size,
     image_msg_to_rgb,
     reduced_intrinsics,
-    reduced_size,
 )
 
 if TYPE_CHECKING:  # the model package imports torch; this module does not
@@ -137,9 +137,9 @@ class FrameAssembler:
         decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
         max_pixels: largest CameraInfo ``width * height`` accepted; an image is decoded only at
             its CameraInfo's size, so this bounds the memory one decoded image takes.
-        decode_min_size: (width, height) a reduced JPEG decode must still cover (the network
-            input of a letterbox model, :func:`reduced_decode_size`); None decodes every image
-            at full size.
+        decode_min_size: (width, height) a reduced JPEG decode must still cover (twice the
+            network input of a letterbox model, :func:`reduced_decode_size`); None decodes every
+            image at full size.
     """
 
     def __init__(self, cameras: tuple[str, ...], extrinsics: ExtrinsicsLookup,
@@ -241,17 +241,11 @@ class FrameAssembler:
                                          self._decode_min_size))
         except ConversionError as err:
             return CameraFault(checked.camera, 'decode', str(err))
-        height, width = rgb.shape[:2]
-        expected = reduced_size(model.width, model.height, checked.factor)
-        if (width, height) != expected:  # decoder and header disagree
-            reduction = f' at 1/{checked.factor}: {expected[0]}x{expected[1]}'
-            return CameraFault(checked.camera, 'size',
-                               f'decoded image is {width}x{height} but CameraInfo says '
-                               f'{model.width}x{model.height}'
-                               f'{reduction if checked.factor > 1 else ""}')
-        intrinsics = (model.intrinsics if checked.factor == 1
-                      else reduced_intrinsics(model.intrinsics, checked.factor))
-        return rgb, intrinsics, model.base_from_optical
+        mismatch = decoded_size_mismatch(rgb, model.width, model.height, checked.factor)
+        if mismatch is not None:  # decoder and header disagree
+            return CameraFault(checked.camera, 'size', mismatch)
+        return (rgb, reduced_intrinsics(model.intrinsics, checked.factor),
+                model.base_from_optical)
 
 
 @dataclass(frozen=True)
