@@ -12,7 +12,7 @@ covers twice the input of a letterbox model, with its intrinsics divided by the 
 (:func:`insmapper_ros.online.frame.reduced_decode_size`); the default (the training dataset's)
 decodes at full size. With ``cache_dir`` the decoded frames also go to disk, one folder per bag
 keyed by the bag's path, size and modification time, the input size (0 x 0 for raw images),
-the reduced decoding (when on) and :data:`CACHE_VERSION`; images are memory-mapped ``.npy``
+the reduced decoding's bound (when on) and :data:`CACHE_VERSION`; images are memory-mapped ``.npy``
 files, so a second run (and every epoch) decodes nothing and the OS page cache holds the
 pixels.
 
@@ -107,12 +107,14 @@ def _keeps_raw(config: ModelConfig) -> bool:
     return config.input.resize == 'fixed_scale'
 
 
-def _cache_key(bag: Path, height: int, width: int, reduced_decode: bool) -> str:
+def _cache_key(bag: Path, height: int, width: int,
+               decode_min_size: tuple[int, int] | None) -> str:
     files = sorted(p for p in bag.rglob('*') if p.is_file()) if bag.is_dir() else [bag]
     stat = [(p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files]
-    # Reduced decoding adds a field, so the keys of full decoding stay those of before it.
+    # Reduced decoding adds its bound, so the keys of full decoding stay those of before it.
     fields = [CACHE_VERSION, str(bag.resolve()), stat, height, width]
-    text = json.dumps([*fields, 'reduced_decode'] if reduced_decode else fields)
+    text = json.dumps(fields if decode_min_size is None
+                      else [*fields, 'reduced_decode', list(decode_min_size)])
     return f'{bag.name}-{hashlib.sha1(text.encode()).hexdigest()[:16]}'
 
 
@@ -200,7 +202,7 @@ class FrameCache:
         if self.cache_dir is not None:
             # size 0 x 0: raw images (fixed_scale), never confused with a letterboxed cache
             size = (0, 0) if _keeps_raw(self.config) else (inp.height, inp.width)
-            folder = self.cache_dir / _cache_key(bag, *size, self.decode_min_size is not None)
+            folder = self.cache_dir / _cache_key(bag, *size, self.decode_min_size)
             if (folder / 'meta.npz').is_file():
                 return self._read_cache(bag, folder)
         frames = self._decode(bag)

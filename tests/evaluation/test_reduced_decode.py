@@ -73,3 +73,20 @@ def test_maptr_fixed_scale_models_decode_at_full_size(decoded_sizes):
     assert frames.decode_min_size is None
     assert set(decoded_sizes) == {(800, 450)}
     assert frames.frame(0).images[0].shape == (450, 800, 3)
+
+
+def test_the_on_disk_cache_is_keyed_on_the_decode_bound(decoded_sizes, tmp_path, monkeypatch):
+    """A cache written under another bound (e.g. before it became twice the input) is not
+    reused: the frames it holds were decoded at another factor."""
+    import insmapper_ros.bags.frame_cache as frame_cache
+
+    config = preset('small_lite')
+    FrameCache([SAMPLE_BAG], config, tmp_path, reduced_decode=True)
+    assert set(decoded_sizes) == {(800, 450)}
+    decoded_sizes.clear()
+    monkeypatch.setattr(frame_cache, 'reduced_decode_size',
+                        lambda inp: (inp.width, inp.height))
+    other = FrameCache([SAMPLE_BAG], config, tmp_path, reduced_decode=True)
+    assert other.decode_min_size == (320, 176)
+    assert set(decoded_sizes) == {(400, 225)}
+    assert len(list(tmp_path.iterdir())) == 2
