@@ -124,14 +124,22 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return 'bf16' if device.type == 'cpu' and cpu_has_fast_bf16() else 'fp32'
 
 
+# Module class name -> (convolution, folded BatchNorm, activation or None) attribute triples
+# whose forward is activation(bn(conv(x))): fused into one FusedConv2d once bn is folded.
+_CONV_ACTIVATION_TRIPLES: dict[str, tuple[tuple[str, str, str | None], ...]] = {
+    'EfficientNetLite0': (('_conv_stem', '_bn0', '_relu0'),),
+    'MBConvBlock': (('_expand_conv', '_bn0', '_relu0'), ('_depthwise_conv', '_bn1', '_relu1'),
+                    ('_project_conv', '_bn2', None)),
+}
+
+
 # Module class name -> (convolution, BatchNorm) attribute pairs whose forward is bn(conv(x)).
 _CONV_BN_PAIRS: dict[str, tuple[tuple[str, str], ...]] = {
     'ResNet': (('conv1', 'bn1'),),
     'BasicBlock': (('conv1', 'bn1'), ('conv2', 'bn2')),
     'Bottleneck': (('conv1', 'bn1'), ('conv2', 'bn2'), ('conv3', 'bn3')),
-    'EfficientNetLite0': (('_conv_stem', '_bn0'),),
-    'MBConvBlock': (('_expand_conv', '_bn0'), ('_depthwise_conv', '_bn1'),
-                    ('_project_conv', '_bn2')),
+    **{name: tuple((conv, bn) for conv, bn, _ in triples)
+       for name, triples in _CONV_ACTIVATION_TRIPLES.items()},
 }
 
 
@@ -159,15 +167,6 @@ def fold_batch_norms(module: nn.Module) -> int:
             setattr(parent, bn_name, nn.Identity())
             folded += 1
     return folded
-
-
-# Module class name -> (convolution, folded BatchNorm, activation or None) attribute triples
-# whose forward is activation(bn(conv(x))): fused into one FusedConv2d once bn is folded.
-_CONV_ACTIVATION_TRIPLES: dict[str, tuple[tuple[str, str, str | None], ...]] = {
-    'EfficientNetLite0': (('_conv_stem', '_bn0', '_relu0'),),
-    'MBConvBlock': (('_expand_conv', '_bn0', '_relu0'), ('_depthwise_conv', '_bn1', '_relu1'),
-                    ('_project_conv', '_bn2', None)),
-}
 
 
 def fuse_convolutions(module: nn.Module) -> int:
