@@ -93,10 +93,12 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
 
     renderer = Renderer(world.rig)
     gt_builder = GroundTruthBuilder(world.vector_map)
-    tmp = out_bag.with_name(out_bag.name + '.partial')
     if out_bag.exists() and not overwrite:
         raise DataError(f'bag {str(out_bag)!r} already exists (pass --overwrite)')
-    with BagWriter(tmp, overwrite=True) as writer:
+    # The writer is atomic: it writes under a hidden temporary name and renames the finished
+    # bag into place, so an interrupted run leaves no half bag that a later training run would
+    # take for a whole one (and the .mcap inside carries the final name).
+    with BagWriter(out_bag, overwrite=overwrite, atomic=True) as writer:
         layout = SceneBagWriter(writer, world.rig.camera_names, ground_truth=True)
         layout.static_tf(world.rig, world.poses[0].stamp_ns)
         for index, pose in enumerate(world.poses):
@@ -109,13 +111,6 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
                 layout.image(camera.name, stamp, encode_rgb(rgb, 'jpeg', jpeg_quality))
             if progress is not None:
                 progress(1)
-    # Written under a temporary name first, so an interrupted run leaves no half bag that
-    # a later training run would take for a whole one.
-    if out_bag.exists():
-        import shutil
-
-        shutil.rmtree(out_bag)
-    tmp.rename(out_bag)
     return len(world.poses)
 
 

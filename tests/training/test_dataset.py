@@ -151,6 +151,10 @@ def test_make_worlds_is_deterministic(tmp_path, bags):
     a = [f.rgb('cam_front') for f in read_frames(bags[0])]
     b = [f.rgb('cam_front') for f in read_frames(again[0])]
     assert again[0].name == bags[0].name
+    # the finished bag's storage file carries the bag's own name; no temporary folder is left
+    assert sorted(f.name for f in again[0].iterdir()) == sorted([f'{again[0].name}.mcap',
+                                                                 'metadata.yaml'])
+    assert sorted(p.name for p in again[0].parent.iterdir()) == [again[0].name]
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
