@@ -13,7 +13,10 @@ The schedule is the recipe's (lr, clip, precision, backbone lr) with ``--steps``
 of ``--warmup`` steps and the cosine over ``--steps``; ``--set key=value`` overrides a train field
 (``--set lr=3e-3``). ``--heldout DIR`` also scores the trained model on the frames of the bags
 under DIR (e.g. ``insmapper make-worlds --seeds 200000:200008 --poses 1 --out DIR``: scenes it
-never saw). Prints one line per evaluation and the wall time.
+never saw). ``--depth`` renders the eight worlds with their depth images (``make-worlds
+--depth``), which a recipe with ``aux.depth_weight`` > 0 needs; the images are the same as
+without, so the runs compare with those on depth-free worlds (held-out bags need no depth).
+Prints one line per evaluation and the wall time.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def _parse_override(text: str) -> tuple[str, str]:
 
 def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         worlds: Path | None = None, overrides: dict[str, str] | None = None,
-        seed: int = 0, heldout: Path | None = None) -> dict[str, float]:
+        seed: int = 0, heldout: Path | None = None, depth: bool = False) -> dict[str, float]:
     """Train a recipe on the eight frames and score it on them.
 
     Args:
@@ -49,10 +52,12 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         overrides: train-config fields as strings, parsed with the field's type.
         seed: train.seed (weights, sample order, augmentation).
         heldout: a folder of bags to score the trained model on as well.
+        depth: render the eight worlds with depth images (when they are rendered here).
 
     Returns:
-        ``map``, per-class ``ap_<name>``, ``seconds`` (training wall time) and ``s_per_step``;
-        with ``heldout`` also ``heldout_map`` and ``heldout_frames``.
+        ``map``, per-class ``ap_<name>``, ``seconds`` (training wall time), ``s_per_step`` and
+        the last step's last-layer and auxiliary loss terms as ``last_<loss key>``; with
+        ``heldout`` also ``heldout_map`` and ``heldout_frames``.
     """
     import dataclasses
 
@@ -90,7 +95,7 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         folder = worlds if worlds is not None else Path(tmp) / 'worlds'
         if not any(folder.glob('*/metadata.yaml')):
             code = make_worlds(['--seeds', '0:8', '--poses', '1', '--out', str(folder),
-                                '--quiet'])
+                                '--quiet', *(['--depth'] if depth else [])])
             if code != 0:
                 raise SystemExit('rendering the eight worlds failed')
         bags = expand_bags([folder])
@@ -100,7 +105,7 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
         trainer = Trainer(model_config, train_config, dataset, Path(tmp) / 'run',
                           show_progress=False)
         start = time.perf_counter()
-        trainer.train()
+        last = trainer.train().losses
         seconds = time.perf_counter() - start
         result = validate(trainer.model, dataset, torch.device('cpu'))
         held = None
@@ -109,6 +114,7 @@ def run(config: str, steps: int = 150, warmup: int = 20, threads: int = 1,
             held = (validate(trainer.model, held_set, torch.device('cpu')).mean_ap,
                     len(held_set))
     scores = {'map': result.mean_ap, 'seconds': seconds, 's_per_step': seconds / steps}
+    scores.update({f'last_{k}': v for k, v in last.items() if k.startswith('loss')})
     if held is not None:
         scores['heldout_map'], scores['heldout_frames'] = held
     for name, ap in zip(result.class_names, result.ap_per_class, strict=True):
@@ -129,18 +135,21 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep the rendered worlds here (reused on the next run)')
     parser.add_argument('--heldout', type=Path, default=None,
                         help='also score the trained model on the bags under this folder')
+    parser.add_argument('--depth', action='store_true',
+                        help='render the eight worlds with depth images (aux.depth_weight)')
     parser.add_argument('--set', dest='overrides', action='append', type=_parse_override,
                         default=[], metavar='KEY=VALUE', help='override a train field')
     args = parser.parse_args(argv)
     scores = run(args.config, args.steps, args.warmup, args.threads, args.worlds,
-                 dict(args.overrides), args.seed, args.heldout)
+                 dict(args.overrides), args.seed, args.heldout, args.depth)
     per_class = ' '.join(f'{k[3:]} {v:.3f}' for k, v in scores.items() if k.startswith('ap_'))
     sets = ' '.join(f'{k}={v}' for k, v in args.overrides)
     held = (f'; held-out mAP {scores["heldout_map"]:.3f} ({scores["heldout_frames"]} frames)'
             if 'heldout_map' in scores else '')
     print(f'{args.config} {sets} steps {args.steps} seed {args.seed}: mAP {scores["map"]:.3f} '
           f'({per_class}){held}; {scores["seconds"]:.0f} s, {scores["s_per_step"]:.2f} s/step, '
-          f'{args.threads} thread(s)')
+          f'{args.threads} thread(s); last step: '
+          + ' '.join(f'{k[5:]} {v:.4g}' for k, v in scores.items() if k.startswith('last_')))
     return 0
 
 

@@ -21,6 +21,7 @@ IMAGE_TOPIC_FORMAT = '/cameras/{camera}/image_rect'
 COMPRESSED_SUFFIX = '/compressed'
 COMPRESSED_IMAGE_TOPIC_FORMAT = IMAGE_TOPIC_FORMAT + COMPRESSED_SUFFIX
 CAMERA_INFO_TOPIC_FORMAT = '/cameras/{camera}/camera_info'
+DEPTH_TOPIC_FORMAT = '/cameras/{camera}/depth'
 
 
 def optical_frame(camera: str) -> str:
@@ -37,6 +38,11 @@ def image_topic(camera: str, compressed: bool = True) -> str:
 def camera_info_topic(camera: str) -> str:
     """CameraInfo topic of a camera."""
     return CAMERA_INFO_TOPIC_FORMAT.format(camera=camera)
+
+
+def depth_topic(camera: str) -> str:
+    """Rendered depth topic of a camera (training bags only; the node never reads it)."""
+    return DEPTH_TOPIC_FORMAT.format(camera=camera)
 
 
 def camera_of_topic(topic: str) -> str | None:

@@ -11,6 +11,7 @@ topic                                     type                               QoS
 ``/tf``                                   tf2_msgs/msg/TFMessage             reliable
 ``/ground_truth/map_elements``            insmapper_msgs/msg/MapElementArray reliable
 ``/ground_truth/markers``                 visualization_msgs/msg/MarkerArray reliable
+``/cameras/<cam>/depth`` (optional)       sensor_msgs/msg/CompressedImage    sensor
 ========================================  =================================  ========
 
 Stamps: ``header.stamp`` is the sensor's own time and the bag log time is the same value.
@@ -19,6 +20,14 @@ camera_info has the image's stamp and frame. ``/tf_static`` is written once, at 
 of the scene, with one ``base_link -> <cam>_optical`` transform per camera. ``/tf`` carries
 ``map -> base_link`` at every image and sample time (one message per distinct stamp). Ground
 truth is in ``base_link``, stamped with the sample time.
+
+Depth (``insmapper make-worlds --depth``, for depth supervision in training; the node, the
+replay's synchroniser and evaluation never read it): per camera and image, the rendered depth
+(metres along the optical axis, :mod:`insmapper_ros.render.renderer`) min-pooled over blocks of
+``block`` x ``block`` image pixels (:func:`pool_depth`; the last row and column of blocks may be
+cut by the image edge), as a 16-bit one-channel PNG in millimetres, 0 = no surface (sky, far
+haze) or beyond 65.535 m, format :data:`DEPTH_FORMAT`, stamped and framed like the image. The
+block follows from the sizes (:func:`depth_block`): ``ceil(H / block) x ceil(W / block)``.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import numpy as np
 
 from insmapper_ros import topics as names
 from insmapper_ros.bags import BagWriter
+from insmapper_ros.errors import DataError, InputError
 from insmapper_ros.map_element import MapElement
 from insmapper_ros.rig import CameraModel, Rig
 
@@ -35,6 +45,8 @@ CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
 ELEMENTS_TYPE = 'insmapper_msgs/msg/MapElementArray'
 MARKERS_TYPE = 'visualization_msgs/msg/MarkerArray'
+DEPTH_FORMAT = '16UC1; png compressed'  # image_transport's name for a 16-bit PNG
+DEPTH_MAX_MM = 65535
 
 
 class SceneBagWriter:
@@ -44,15 +56,18 @@ class SceneBagWriter:
         writer: an open :class:`BagWriter`.
         cameras: ROS camera names to declare topics for.
         ground_truth: declare the two ground-truth topics.
+        depth: declare a depth topic per camera (:meth:`depth`).
     """
 
     def __init__(self, writer: BagWriter, cameras: tuple[str, ...],
-                 ground_truth: bool = True) -> None:
+                 ground_truth: bool = True, depth: bool = False) -> None:
         self.writer = writer
         self.types = writer.types
         for cam in cameras:
             writer.add_topic(names.image_topic(cam), IMAGE_TYPE, 'sensor')
             writer.add_topic(names.camera_info_topic(cam), CAMERA_INFO_TYPE, 'sensor')
+            if depth:
+                writer.add_topic(names.depth_topic(cam), IMAGE_TYPE, 'sensor')
         writer.add_topic(names.TF_STATIC_TOPIC, TF_TYPE, 'latched')
         writer.add_topic(names.TF_TOPIC, TF_TYPE, 'reliable')
         if ground_truth:
@@ -91,6 +106,25 @@ class SceneBagWriter:
                                         names.optical_frame(camera), fmt)
         self.writer.write(names.image_topic(camera), stamp_ns, msg)
 
+    def depth(self, camera: str, stamp_ns: int, depth_m: np.ndarray, block: int) -> None:
+        """Depth image of a camera (module docstring), at the image's stamp and frame.
+
+        Args:
+            camera: ROS camera name (its depth topic must be declared: ``depth=True``).
+            stamp_ns: the image's stamp.
+            depth_m: (H, W) full-resolution depth, metres, 0 = none.
+            block: pooling block, image pixels.
+        """
+        from msg_conversions.time import make_header
+
+        data = encode_depth(depth_m, block)
+        payload = np.frombuffer(data, dtype=np.uint8) if self.types.backend == 'rosbags' \
+            else data
+        msg = self.types.make(IMAGE_TYPE, header=make_header(self.types, stamp_ns,
+                                                             names.optical_frame(camera)),
+                              format=DEPTH_FORMAT, data=payload)
+        self.writer.write(names.depth_topic(camera), stamp_ns, msg)
+
     def camera_info(self, camera: CameraModel, stamp_ns: int) -> None:
         """CameraInfo of a rectified camera at the image's stamp and frame."""
         from msg_conversions.camera_info import intrinsics_to_camera_info_msg
@@ -107,6 +141,71 @@ class SceneBagWriter:
                           elements_to_msg(elements, self.types, stamp_ns, names.BASE_FRAME))
         self.writer.write(names.GT_MARKERS_TOPIC, stamp_ns,
                           elements_to_markers(elements, self.types, stamp_ns, names.BASE_FRAME))
+
+
+def pool_depth(depth_m: np.ndarray, block: int) -> np.ndarray:
+    """(H, W) depth -> (ceil(H / block), ceil(W / block)): the nearest valid depth per block.
+
+    The minimum keeps the nearest surface of a block (MapTRv2 / BEVDepth pool LiDAR depth the
+    same way); a block without any depth > 0 gets 0.
+
+    Raises:
+        InputError: for a block < 1 or a depth image that is not 2-D.
+    """
+    depth = np.asarray(depth_m, dtype=np.float32)
+    if block < 1 or depth.ndim != 2:
+        raise InputError(f'pool_depth needs a 2-D depth and a block >= 1, got shape '
+                         f'{depth.shape} and block {block}')
+    rows, cols = -(-depth.shape[0] // block), -(-depth.shape[1] // block)
+    padded = np.full((rows * block, cols * block), np.inf, dtype=np.float32)
+    padded[:depth.shape[0], :depth.shape[1]] = np.where(depth > 0, depth, np.inf)
+    # (rows * block, cols * block) -> (rows, block, cols, block) -> min over each block
+    pooled = padded.reshape(rows, block, cols, block).min(axis=(1, 3))
+    return np.where(np.isfinite(pooled), pooled, 0.0).astype(np.float32)
+
+
+def encode_depth(depth_m: np.ndarray, block: int) -> bytes:
+    """(H, W) depth in metres -> the layout's 16-bit PNG in millimetres, pooled by ``block``.
+
+    Raises:
+        InputError: as :func:`pool_depth`.
+    """
+    import cv2
+
+    millimetres = np.round(pool_depth(depth_m, block) * 1000.0)
+    millimetres[millimetres > DEPTH_MAX_MM] = 0  # beyond 65.535 m: dropped
+    ok, encoded = cv2.imencode('.png', millimetres.astype(np.uint16))
+    if not ok:
+        raise InputError(f'OpenCV could not encode a {millimetres.shape} depth image')
+    return encoded.tobytes()
+
+
+def decode_depth_mm(data: bytes) -> np.ndarray:
+    """The layout's depth PNG -> (h, w) uint16 millimetres, 0 = none.
+
+    Raises:
+        DataError: for data that is not a one-channel 16-bit PNG.
+    """
+    import cv2
+
+    depth = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
+        raise DataError(f'depth image ({len(data)} bytes) is not a one-channel 16-bit PNG')
+    return depth
+
+
+def depth_block(image_hw: tuple[int, int], depth_hw: tuple[int, int]) -> int:
+    """The pooling block that gives a ``depth_hw`` depth image of an ``image_hw`` image.
+
+    Raises:
+        DataError: when no block gives those sizes (not a depth image of that camera).
+    """
+    height, width = image_hw
+    for block in range(1, max(height, width) + 1):
+        if (-(-height // block), -(-width // block)) == tuple(depth_hw):
+            return block
+    raise DataError(f'a {depth_hw[0]} x {depth_hw[1]} depth image is no block pooling of a '
+                    f'{height} x {width} image')
 
 
 def jpeg_problem(data: bytes) -> str | None:

@@ -23,6 +23,10 @@ writes the same images.
 
 ``--av2-log DIR`` renders the real Argoverse 2 map and trajectory of one log instead, through
 the same nuScenes rig (the model is trained on that rig), with the log's ground-height surface.
+
+``--depth`` also writes every camera's rendered depth (``/cameras/<cam>/depth``, min-pooled over
+``--depth-block`` pixel blocks, 16-bit PNG in millimetres; :mod:`insmapper_ros.bags.layout`) for
+the training-only depth supervision (``aux.depth_weight``); the images are the same as without.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from insmapper_ros.errors import ConfigError, DataError
 TRAIN_SEEDS = range(0, 100_000)
 VAL_SEEDS = range(100_000, 100_010)
 TEST_SEED_START = 200_000
+DEFAULT_DEPTH_BLOCK = 8  # 1/8 of 704 x 396: 88 x 50, 15 % of the JPEGs' bytes
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -68,7 +73,8 @@ def parse_seeds(text: str) -> list[int]:
 
 def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
                     overwrite: bool = False,
-                    progress: Callable[[int], None] | None = None) -> int:
+                    progress: Callable[[int], None] | None = None,
+                    depth_block: int | None = None) -> int:
     """Render every pose of ``world`` through its rig and write one bag.
 
     Args:
@@ -78,6 +84,8 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
         jpeg_quality: JPEG quality 1-100.
         overwrite: replace an existing bag.
         progress: called with 1 after each frame.
+        depth_block: also write each camera's depth, pooled over blocks of this many pixels
+            (:meth:`SceneBagWriter.depth`); None: no depth.
 
     Returns:
         The number of frames written.
@@ -99,23 +107,30 @@ def write_world_bag(world, out_bag: Path, seed: int, jpeg_quality: int = 90,
     # bag into place, so an interrupted run leaves no half bag that a later training run would
     # take for a whole one (and the .mcap inside carries the final name).
     with BagWriter(out_bag, overwrite=overwrite, atomic=True) as writer:
-        layout = SceneBagWriter(writer, world.rig.camera_names, ground_truth=True)
+        layout = SceneBagWriter(writer, world.rig.camera_names, ground_truth=True,
+                                depth=depth_block is not None)
         layout.static_tf(world.rig, world.poses[0].stamp_ns)
         for index, pose in enumerate(world.poses):
             stamp = pose.stamp_ns
             layout.pose(stamp, pose.map_from_base)
             layout.ground_truth(stamp, gt_builder.build(pose.map_from_base, n_points=None))
-            images = renderer.render_world_frame(world, index, seed)
-            for camera, rgb in zip(world.rig.cameras, images, strict=True):
+            if depth_block is None:
+                images = renderer.render_world_frame(world, index, seed)
+                depths = [None] * len(images)
+            else:
+                images, depths = renderer.render_world_frame_with_depth(world, index, seed)
+            for camera, rgb, depth in zip(world.rig.cameras, images, depths, strict=True):
                 layout.camera_info(camera, stamp)
                 layout.image(camera.name, stamp, encode_rgb(rgb, 'jpeg', jpeg_quality))
+                if depth is not None:
+                    layout.depth(camera.name, stamp, depth, depth_block)
             if progress is not None:
                 progress(1)
     return len(world.poses)
 
 
 def _procedural_job(args: tuple) -> tuple[str, int, float]:
-    seed, out, poses, interval_s, width, height, quality, overwrite = args
+    seed, out, poses, interval_s, width, height, quality, overwrite, depth_block = args
     from insmapper_ros.data.builtin_rigs import nuscenes_rig
     from insmapper_ros.worlds.procedural import generate_world
 
@@ -125,7 +140,7 @@ def _procedural_job(args: tuple) -> tuple[str, int, float]:
     bag = Path(out) / world.name
     if bag.exists() and not overwrite:
         return str(bag), 0, 0.0
-    frames = write_world_bag(world, bag, seed, quality, overwrite=True)
+    frames = write_world_bag(world, bag, seed, quality, overwrite=True, depth_block=depth_block)
     return str(bag), frames, time.perf_counter() - start
 
 
@@ -148,6 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--width', type=int, default=704, help='rendered image width (704)')
     parser.add_argument('--height', type=int, default=396, help='rendered image height (396)')
     parser.add_argument('--jpeg-quality', type=int, default=90, help='JPEG quality (90)')
+    parser.add_argument('--depth', action='store_true',
+                        help='also write each camera\'s rendered depth (/cameras/<cam>/depth), '
+                             'for training with aux.depth_weight')
+    parser.add_argument('--depth-block', type=int, default=DEFAULT_DEPTH_BLOCK,
+                        help='with --depth: pixels per pooled depth block '
+                             f'({DEFAULT_DEPTH_BLOCK})')
     parser.add_argument('--workers', type=int, default=1, help='parallel processes (1)')
     parser.add_argument('--overwrite', action='store_true',
                         help='re-render bags that exist (default: skip them)')
@@ -167,7 +188,8 @@ def _make_av2(args: argparse.Namespace) -> int:
     bag = args.out / f'av2-{world.name}'
     start = time.perf_counter()
     with tqdm(total=len(world.poses), unit='frame', disable=args.quiet, file=sys.stderr) as bar:
-        frames = write_world_bag(world, bag, 0, args.jpeg_quality, args.overwrite, bar.update)
+        frames = write_world_bag(world, bag, 0, args.jpeg_quality, args.overwrite, bar.update,
+                                 args.depth_block if args.depth else None)
     print(f'{bag}: {frames} frames in {time.perf_counter() - start:.1f} s')
     return 0
 
@@ -181,12 +203,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.poses < 1 or args.width < 16 or args.height < 16 or args.workers < 1:
             raise ConfigError(f'invalid --poses {args.poses}, --width {args.width}, '
                               f'--height {args.height} or --workers {args.workers}')
+        if args.depth_block < 1:
+            raise ConfigError(f'--depth-block must be >= 1, got {args.depth_block}')
         args.out.mkdir(parents=True, exist_ok=True)
         if args.av2_log is not None:
             return _make_av2(args)
         seeds = parse_seeds(args.seeds)
         jobs = [(s, str(args.out), args.poses, args.interval_s, args.width, args.height,
-                 args.jpeg_quality, args.overwrite) for s in seeds]
+                 args.jpeg_quality, args.overwrite, args.depth_block if args.depth else None)
+                for s in seeds]
         start = time.perf_counter()
         written = 0
         with tqdm(total=len(jobs), unit='world', disable=args.quiet, file=sys.stderr) as bar:

@@ -288,12 +288,18 @@ class AuxConfig:
             ``loss_pv_seg`` (MapTRv2 2.0); 0 = off. When on, the model has a head on the neck
             features that runs in training mode only and adds ``extras['pv_seg']``
             (B, N, 1, h, w) logits (:mod:`insmapper_ros.training.pv_seg`).
+        depth_weight: weight of the auxiliary depth loss ``loss_depth`` (MapTRv2
+            ``loss_depth_weight`` 3.0), supervised by the rendered depth of bags made with
+            ``make-worlds --depth``; 0 = off. When on, the model has a depth head on the neck
+            features that runs in training mode only and adds ``extras['depth']``
+            (B, N, D, h, w) logits over the depth bins (:mod:`insmapper_ros.training.depth`).
     """
 
     one_to_many_groups: int = 0
     one_to_many_weight: float = 1.0
     bev_seg_classes: int = 0
     pv_seg_weight: float = 0.0
+    depth_weight: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate the counts and the weight."""
@@ -308,6 +314,9 @@ class AuxConfig:
                               '(0 = off)')
         if not 0.0 <= self.pv_seg_weight < float('inf'):
             raise ConfigError(f'aux.pv_seg_weight = {self.pv_seg_weight!r} must be a finite '
+                              'value >= 0 (0 = off)')
+        if not 0.0 <= self.depth_weight < float('inf'):
+            raise ConfigError(f'aux.depth_weight = {self.depth_weight!r} must be a finite '
                               'value >= 0 (0 = off)')
 
 

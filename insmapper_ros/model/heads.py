@@ -88,6 +88,40 @@ class PvSegmentationHead(nn.Module):
         return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
 
 
+DEPTH_BINS_M = (1.0, 35.0, 0.5)
+"""(first, end, width) of the depth bins, metres: MapTRv2's ``dbound`` (68 bins of 0.5 m)."""
+
+
+def num_depth_bins() -> int:
+    """D, the number of depth bins of :data:`DEPTH_BINS_M`."""
+    first, end, width = DEPTH_BINS_M
+    return round((end - first) / width)
+
+
+class DepthHead(nn.Module):
+    """Auxiliary per-camera depth distribution (MapTRv2's depth supervision, off by default).
+
+    3x3 conv (no bias), ReLU, 1x1 conv to D depth-bin logits per feature cell, on the neck
+    features of every camera; trained by ``loss_depth`` (:mod:`insmapper_ros.training.depth`).
+    A small stand-in for MapTRv2's ``DepthNet`` (camera-aware SE, residual blocks, ASPP), whose
+    depth only supervises here: nothing downstream reads it.
+    """
+
+    def __init__(self, embed_dims: int, num_bins: int) -> None:
+        super().__init__()
+        # Drawn inside a forked RNG like PvSegmentationHead: the other weights stay the same.
+        with torch.random.fork_rng(devices=[]):
+            torch.default_generator.manual_seed(int(torch.randint(0, 1 << 62, (1,))))
+            self.layers = nn.Sequential(
+                nn.Conv2d(embed_dims, embed_dims, 3, padding=1, bias=False),
+                nn.ReLU(inplace=True), nn.Conv2d(embed_dims, num_bins, 1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, N, d, h, w) neck features -> (B, N, D, h, w) depth-bin logits."""
+        # (B, N, d, h, w) -> (B*N, d, h, w) and back
+        return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
+
+
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Inverse of the sigmoid, clamped as in Deformable-DETR."""
     x = x.clamp(0.0, 1.0)

@@ -15,7 +15,9 @@ view transformer (B, d, Y, X) -> queries (Q*P, 2d) -> inner-instance query fusio
 
 With ``aux.pv_seg_weight`` > 0 and the module in training mode, a perspective-view segmentation
 head (:class:`~insmapper_ros.model.heads.PvSegmentationHead`) reads the neck features of every
-camera (MapTRv2's PV aid); in eval mode it is not run, so inference costs nothing extra.
+camera (MapTRv2's PV aid); in eval mode it is not run, so inference costs nothing extra. The
+depth head of ``aux.depth_weight`` > 0 (:class:`~insmapper_ros.model.heads.DepthHead`, MapTRv2's
+depth supervision) works the same way.
 
 With ``aux.one_to_many_groups`` = k > 0 and the module in training mode, the k*Q one-to-many
 queries (:class:`~insmapper_ros.model.queries.OneToManyQueries`) run through the same fusion,
@@ -47,12 +49,15 @@ from insmapper_ros.model.gkt import GKTViewTransformer
 from insmapper_ros.model.heads import (
     BevSegmentationHead,
     ClassificationHead,
+    DepthHead,
     PvSegmentationHead,
     RegressionHead,
     full_precision,
+    num_depth_bins,
 )
 from insmapper_ros.model.neck import SingleLevelFPN
 from insmapper_ros.model.outputs import (
+    DEPTH,
     ONE_TO_MANY_LOGITS,
     ONE_TO_MANY_POINTS,
     PV_SEG,
@@ -72,6 +77,7 @@ class InsMapper(nn.Module):
         bev_seg_head: optional auxiliary BEV segmentation head.
         one_to_many: optional one-to-many queries (run in training mode only).
         pv_seg_head: optional perspective-view segmentation head (run in training mode only).
+        depth_head: optional depth head (run in training mode only).
     """
 
     def __init__(self, config: ModelConfig, backbone: nn.Module, neck: SingleLevelFPN,
@@ -79,7 +85,8 @@ class InsMapper(nn.Module):
                  fusion: QueryFusion, decoder: MapDecoder, cls_heads: list[ClassificationHead],
                  bev_seg_head: BevSegmentationHead | None,
                  one_to_many: OneToManyQueries | None = None,
-                 pv_seg_head: PvSegmentationHead | None = None) -> None:
+                 pv_seg_head: PvSegmentationHead | None = None,
+                 depth_head: DepthHead | None = None) -> None:
         super().__init__()
         self.config = config
         self.backbone = backbone
@@ -93,6 +100,7 @@ class InsMapper(nn.Module):
         self.bev_seg_head = bev_seg_head
         self.one_to_many = one_to_many
         self.pv_seg_head = pv_seg_head
+        self.depth_head = depth_head
         self._query_cache: tuple[tuple, tuple[torch.Tensor, ...]] | None = None
 
     def forward(self, images: torch.Tensor, projections: torch.Tensor,
@@ -118,8 +126,9 @@ class InsMapper(nn.Module):
             ``extras['bev_seg']`` (B, K_seg, X, Y) when the BEV segmentation head is on. In
             training mode with one-to-many queries also ``extras[ONE_TO_MANY_LOGITS]``
             (L, B, k*Q, K) and ``extras[ONE_TO_MANY_POINTS]`` (L, B, k*Q, P, 2), every decoder
-            layer, first layer first, and with the PV segmentation head ``extras[PV_SEG]``
-            (B, N, 1, h, w) (see :mod:`insmapper_ros.model.outputs`).
+            layer, first layer first, with the PV segmentation head ``extras[PV_SEG]``
+            (B, N, 1, h, w) and with the depth head ``extras[DEPTH]`` (B, N, D, h, w) (see
+            :mod:`insmapper_ros.model.outputs`).
         """
         cfg = self.config
         if images.dim() != 5 or images.shape[2] != 3:
@@ -142,6 +151,8 @@ class InsMapper(nn.Module):
             extras['bev_seg'] = self.bev_seg_head(bev)
         if self.pv_seg_head is not None and self.training:
             extras[PV_SEG] = self.pv_seg_head(features)
+        if self.depth_head is not None and self.training:
+            extras[DEPTH] = self.depth_head(features)
         if self.one_to_many is not None and self.training:
             many = self._decode(self.one_to_many(self.queries),
                                 self.one_to_many.num_extra_instances, bev_tokens,
@@ -246,7 +257,8 @@ def build_model(config: ModelConfig) -> InsMapper:
     it adds ``one_to_many.instance_embed.weight`` (k*Q, 2d), or ``one_to_many.point_embed.weight``
     (k*Q*P, 2d) for the ``basic`` scheme, initialised without moving the global RNG. With
     ``aux.pv_seg_weight`` > 0 it adds ``pv_seg_head.*``, initialised without moving the global
-    RNG as well, so every other tensor draws the same initial values as without it.
+    RNG as well, so every other tensor draws the same initial values as without it; so does
+    ``depth_head.*`` of ``aux.depth_weight`` > 0.
     """
     d, vt, dec, q = config.embed_dims, config.view_transform, config.decoder, config.queries
     backbone = build_backbone(config.backbone)
@@ -279,5 +291,6 @@ def build_model(config: ModelConfig) -> InsMapper:
     one_to_many = (OneToManyQueries(q.scheme, groups, q.num_instances, q.num_points, d)
                    if groups else None)
     pv_seg = PvSegmentationHead(d) if config.aux.pv_seg_weight else None
+    depth = DepthHead(d, num_depth_bins()) if config.aux.depth_weight else None
     return InsMapper(config, backbone, neck, view_transform, queries, fusion, decoder,
-                     cls_heads, bev_seg, one_to_many, pv_seg)
+                     cls_heads, bev_seg, one_to_many, pv_seg, depth)

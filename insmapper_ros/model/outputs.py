@@ -18,6 +18,9 @@ ONE_TO_MANY_POINTS = 'one_to_many_points'
 PV_SEG = 'pv_seg'
 """``extras`` key: (B, N, 1, h, w) perspective-view line segmentation logits on the neck's
 feature grid; present in training mode with ``aux.pv_seg_weight`` > 0 only."""
+DEPTH = 'depth'
+"""``extras`` key: (B, N, D, h, w) depth-bin logits on the neck's feature grid; present in
+training mode with ``aux.depth_weight`` > 0 only."""
 
 
 @dataclass

@@ -8,7 +8,8 @@ scene therefore shows the same objects from every frame. Only parked cars stand 
 they hide the kerb, edge lines and whatever lies behind them, as parked cars do.
 
 Boxes are drawn with the painter's algorithm (far to near, back faces culled), clipped at the
-camera's near plane and hazed with distance like the ground.
+camera's near plane and hazed with distance like the ground. On request the same pass writes
+each drawn face's exact depth into a depth image, z-buffered (:func:`draw_boxes`).
 """
 
 from __future__ import annotations
@@ -170,10 +171,49 @@ def _clip_near(points: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def _face_depth(depth: np.ndarray, fixed: np.ndarray, optical: np.ndarray,
+                normal_optical: np.ndarray, intrinsics: np.ndarray) -> None:
+    """Write one drawn face's depth into ``depth`` (in place) where it is the nearer surface.
+
+    A z-buffer test against what ``depth`` holds (the ground, earlier faces; 0 = nothing):
+    the rasteriser also fills pixels whose centre lies just outside the polygon, where the
+    face's plane, extended, would lie behind the ground that is really seen there.
+
+    Args:
+        depth: (H, W) float32 metres along the optical axis.
+        fixed: (M, 2) int32 polygon pixels with :data:`_SHIFT` fractional bits, as drawn.
+        optical: (M, 3) the polygon in optical coordinates (clipped at the near plane).
+        normal_optical: (3,) the face's unit normal in optical coordinates.
+        intrinsics: (3, 3) camera K (pinhole, no skew: the renderer's rays).
+    """
+    height, width = depth.shape
+    lo = np.maximum(fixed.min(axis=0) >> _SHIFT, 0)
+    hi = np.minimum((fixed.max(axis=0) >> _SHIFT) + 2, [width, height])
+    if np.any(hi <= lo):
+        return
+    # The pixels fillConvexPoly colours without anti-aliasing (pixel centres inside).
+    mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), dtype=np.uint8)
+    cv2.fillConvexPoly(mask, fixed - (lo << _SHIFT).astype(np.int32), 1, cv2.LINE_8, _SHIFT)
+    rows, cols = np.nonzero(mask)
+    if not len(rows):
+        return
+    fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
+    # The ray (a, b, 1) z meets the face's plane n . p = n . p0 at z = n . p0 / n . (a, b, 1).
+    a = (cols + lo[0] - cx) / fx
+    b = (rows + lo[1] - cy) / fy
+    denom = normal_optical[0] * a + normal_optical[1] * b + normal_optical[2]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        z = float(normal_optical @ optical[0]) / denom
+    rows, cols = rows + lo[1], cols + lo[0]
+    current = depth[rows, cols]
+    ok = np.isfinite(z) & (z >= _NEAR_M) & ((current <= 0) | (z < current))
+    depth[rows[ok], cols[ok]] = z[ok]
+
+
 def draw_boxes(image: np.ndarray, boxes: list[Box], intrinsics: np.ndarray,
                map_from_optical: np.ndarray, ground_normal: np.ndarray, ground_offset: float,
                haze_rgb: np.ndarray, fade_m: tuple[float, float],
-               sun_direction: np.ndarray) -> None:
+               sun_direction: np.ndarray, depth: np.ndarray | None = None) -> None:
     """Draw boxes into one camera image (in place).
 
     Args:
@@ -186,6 +226,11 @@ def draw_boxes(image: np.ndarray, boxes: list[Box], intrinsics: np.ndarray,
         haze_rgb: (3,) colour objects fade into with distance.
         fade_m: (start, end) of the haze, metres; boxes beyond the end are skipped.
         sun_direction: (3,) unit vector towards the sun (``map`` frame) for face shading.
+        depth: optional (H, W) float32 depth image (metres along the optical axis, 0 = none),
+            modified in place: every pixel a face covers takes the face's depth where that is
+            nearer than the depth already there (a z-buffer; the image's painter's order shows
+            the same surface except where it sorts two boxes wrongly); a face's anti-aliased
+            rim, blended into the image, is not counted.
     """
     origin = map_from_optical[:3, 3]
     optical_from_map = np.linalg.inv(map_from_optical)
@@ -219,3 +264,6 @@ def draw_boxes(image: np.ndarray, boxes: list[Box], intrinsics: np.ndarray,
             fixed = np.clip(fixed, -(2 ** 28), 2 ** 28).astype(np.int32)
             cv2.fillConvexPoly(image, fixed, tuple(float(c) for c in colour), cv2.LINE_AA,
                                _SHIFT)
+            if depth is not None:
+                _face_depth(depth, fixed, optical, optical_from_map[:3, :3] @ normal,
+                            intrinsics)

@@ -4,6 +4,8 @@ For each frame the local map is rasterised top-down into a ground texture
 (:mod:`insmapper_ros.render.texture`); every camera pixel's ray is intersected with the ground and
 the texture is sampled there; rays that miss the ground see a sky gradient with a distant skyline.
 Photometric randomisation (:mod:`insmapper_ros.render.appearance`) varies per frame.
+:meth:`Renderer.render_with_depth` also returns each camera's exact per-pixel depth (the nearest
+surface at every pixel), for depth supervision in training.
 
 Method:
     The ground is a plane per camera, so the image -> ground mapping is a homography and the
@@ -25,6 +27,14 @@ Approximations (documented deviations from a full ray caster):
 
 Frames: ``map`` is the global frame of the vector map, ``base_link`` the vehicle, camera optical
 frames are z forward, x right, y down; a pixel is ``K @ (R p + t)`` in optical coordinates.
+
+Depth: metres along the camera's optical axis (z of the hit point in the optical frame, as a
+LiDAR depth map in MapTRv2), float32 (H, W), of the nearest surface at the pixel centre: the
+camera's ground plane (the flat plane or the fitted one, as drawn) where the ground is drawn at
+all (nearer than ``max_distance_m`` along the ray; farther it is pure haze), or a box face in
+front of it (:func:`~insmapper_ros.render.obstacles.draw_boxes`). :data:`NO_DEPTH` (0) marks
+pixels that show no surface (sky, the haze beyond ``max_distance_m``, a camera under its ground
+plane).
 """
 
 from __future__ import annotations
@@ -61,6 +71,7 @@ _PLANE_SAMPLES = (8, 12)  # rays per camera (rows, cols) used to fit the ground 
 _REUSE_MARGIN_M = 4.0  # how far the ego may move before the ground texture is redrawn
 _NOISE_SCALE = 32.0  # int8 sensor-noise tile holds N(0, 1) * this
 _NOISE_MARGIN = 64  # extra tile pixels for a random offset per camera and frame
+NO_DEPTH = 0.0  # depth of a pixel that shows no surface (sky, far haze)
 
 
 @dataclass(frozen=True)
@@ -164,13 +175,40 @@ class Renderer:
         Raises:
             InputError: when ``map_from_base`` is not a finite 4x4 matrix.
         """
+        return self._render_frame(vector_map, map_from_base, seed, ground_height, scene_seed,
+                                  False)[0]
+
+    def render_with_depth(self, vector_map: VectorMap, map_from_base: np.ndarray, seed: int,
+                          ground_height: GroundHeight | None = None,
+                          scene_seed: int | None = None
+                          ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """:meth:`render` plus every camera's per-pixel depth.
+
+        Arguments as :meth:`render`; the images are bit-identical to its images.
+
+        Returns:
+            (images, depths): one (H, W, 3) uint8 RGB image and one (H, W) float32 depth image
+            (metres along the optical axis, :data:`NO_DEPTH` where no surface is shown; module
+            docstring) per rig camera, in rig order.
+
+        Raises:
+            InputError: when ``map_from_base`` is not a finite 4x4 matrix.
+        """
+        return self._render_frame(vector_map, map_from_base, seed, ground_height, scene_seed,
+                                  True)
+
+    def _render_frame(self, vector_map: VectorMap, map_from_base: np.ndarray, seed: int,
+                      ground_height: GroundHeight | None, scene_seed: int | None,
+                      with_depth: bool) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+        """Every camera at one pose: images and (with ``with_depth``) depths, else Nones."""
         pose = _check_pose(map_from_base)
         scene = self._scene(vector_map, pose, seed if scene_seed is None else scene_seed)
         frame_rng = np.random.default_rng(np.random.SeedSequence([seed % 2 ** 32, 2]))
         lighting = sample_frame_lighting(frame_rng)
         clouds = cloud_shadows(scene.texture, lighting, seed)
-        return [self._render_camera(rays, pose, scene, lighting, clouds, frame_rng,
-                                    ground_height) for rays in self._rays]
+        rendered = [self._render_camera(rays, pose, scene, lighting, clouds, frame_rng,
+                                        ground_height, with_depth) for rays in self._rays]
+        return [image for image, _ in rendered], [depth for _, depth in rendered]
 
     def render_camera(self, vector_map: VectorMap, map_from_base: np.ndarray, camera: str,
                       seed: int, ground_height: GroundHeight | None = None,
@@ -194,7 +232,7 @@ class Renderer:
         lighting = sample_frame_lighting(frame_rng)
         clouds = cloud_shadows(scene.texture, lighting, seed)
         return self._render_camera(self._rays[index], pose, scene, lighting, clouds, frame_rng,
-                                   ground_height)
+                                   ground_height, False)[0]
 
     def render_fn(self, vector_map: VectorMap, scene_seed: int,
                   ground_height: GroundHeight | None = None
@@ -266,6 +304,21 @@ class Renderer:
             CalibrationError: when the world's rig differs from the renderer's.
             IndexError: when ``pose_index`` is out of range.
         """
+        return self._world_frame(world, pose_index, seed, False)[0]
+
+    def render_world_frame_with_depth(self, world: World, pose_index: int, seed: int
+                                      ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """:meth:`render_world_frame` plus the depths (as :meth:`render_with_depth`).
+
+        Raises:
+            CalibrationError: when the world's rig differs from the renderer's.
+            IndexError: when ``pose_index`` is out of range.
+        """
+        return self._world_frame(world, pose_index, seed, True)
+
+    def _world_frame(self, world: World, pose_index: int, seed: int, with_depth: bool
+                     ) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+        """Images and (with ``with_depth``) depths of one pose of a world; checks as above."""
         if world.rig.camera_names != self.rig.camera_names:
             raise CalibrationError(f'world {world.name!r} has cameras {world.rig.camera_names}, '
                                    f'renderer has {self.rig.camera_names}')
@@ -273,14 +326,19 @@ class Renderer:
             raise IndexError(f'pose_index {pose_index} out of range for world {world.name!r} '
                              f'with {len(world.poses)} poses')
         frame_seed = int(np.random.SeedSequence([seed % 2 ** 32, pose_index]).generate_state(1)[0])
-        return self.render(world.vector_map, world.poses[pose_index].map_from_base, frame_seed,
-                           world.ground_height, scene_seed=seed)
+        return self._render_frame(world.vector_map, world.poses[pose_index].map_from_base,
+                                  frame_seed, world.ground_height, seed, with_depth)
 
     def _render_camera(self, rays: CameraRays, map_from_base: np.ndarray, scene: _Scene,
                        lighting: FrameLighting, clouds: np.ndarray | None,
-                       rng: np.random.Generator,
-                       ground_height: GroundHeight | None) -> np.ndarray:
-        """Ground, sky and photometric effects of one camera -> (H, W, 3) uint8 RGB."""
+                       rng: np.random.Generator, ground_height: GroundHeight | None,
+                       with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Ground, sky and photometric effects of one camera -> (H, W, 3) uint8 RGB.
+
+        Returns:
+            The image and, with ``with_depth``, its (H, W) float32 depth (module docstring),
+            else None.
+        """
         cam = rays.camera
         map_from_optical = map_from_base @ cam.base_from_optical
         rot, origin = map_from_optical[:3, :3], map_from_optical[:3, 3]
@@ -299,12 +357,19 @@ class Renderer:
         g = (rot.T @ plane.normal).astype(np.float32)
         w = g[0] * rays.ray_a[None, :] + g[1] * rays.ray_b[:, None] + g[2]
         image = np.empty((cam.height, cam.width, 3), dtype=np.uint8)
+        depth = (np.full((cam.height, cam.width), NO_DEPTH, dtype=np.float32) if with_depth
+                 else None)
         if height > 0:
             # Range along each ray to the ground; inf for rays that miss it.
             down = np.maximum(-w, np.float32(1e-6))
             distance = np.where(w < 0, np.float32(height) * rays.ray_norm / down, np.inf)
             start = self.fade_start * self.max_distance_m
             fog = np.clip((distance - start) / (self.max_distance_m - start), 0.0, 1.0)
+            if depth is not None:
+                # The ray (a, b, 1) z meets the plane at z = height / -(n . d): the optical z
+                # of the hit, drawn wherever the ground is not pure haze.
+                depth = np.where(fog < 1.0, np.float32(height) / down,
+                                 np.float32(NO_DEPTH)).astype(np.float32)
             ground_rows = np.flatnonzero((fog < 1.0).any(axis=1))
             if len(ground_rows):
                 r0, r1 = int(ground_rows[0]), int(ground_rows[-1]) + 1
@@ -329,8 +394,8 @@ class Renderer:
             start = self.fade_start * self.max_distance_m
             draw_boxes(image, list(scene.boxes), cam.intrinsics, map_from_optical, plane.normal,
                        plane.offset, scene.style.sky_horizon_rgb, (start, self.max_distance_m),
-                       scene.sun_direction)
-        return self._photometric(image, rays, lighting, rng)
+                       scene.sun_direction, depth)
+        return self._photometric(image, rays, lighting, rng), depth
 
     def _ground(self, rays: CameraRays, rot: np.ndarray, origin: np.ndarray,
                 normal: np.ndarray, height: float, down: np.ndarray, row0: int,

@@ -9,22 +9,31 @@ cached uint8 images, normalises and pads them (``preprocess_frame``: resizing is
 identity) and builds the permutation targets (:meth:`Targets.from_elements`). All randomness
 comes from the per-sample seed the caller passes.
 
+With ``aux.depth_weight`` > 0 the bags' rendered depth images (``make-worlds --depth``) are
+read once per bag when its first sample is built (:class:`~insmapper_ros.training.depth.
+BagDepth`, cached next to the frames under ``<cache_dir>/depth``; validation, which reads the
+frames only, never needs them) and each sample maps them onto the neck's feature grid through
+the sample's own image -> input mapping (:func:`~insmapper_ros.training.depth.depth_targets`).
+
 Shape letters: N cameras, H/W padded model input, G GT instances.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from insmapper_ros.bags.frame_cache import FrameCache
+from insmapper_ros.model.config import ModelConfig
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.model.preprocess import preprocess_frame
 from insmapper_ros.training.augment import photometric_distortion
 from insmapper_ros.training.bev_seg import rasterise_elements
+from insmapper_ros.training.depth import BagDepth, depth_targets, input_from_image
 from insmapper_ros.training.pv_seg import rasterise_pv
 from insmapper_ros.training.targets import Targets
 
@@ -46,6 +55,9 @@ class Sample:
             feature grid when the model config has the perspective-view segmentation aid
             (``aux.pv_seg_weight`` > 0, :func:`~insmapper_ros.training.pv_seg.rasterise_pv`),
             else None.
+        depth: (N, h, w) float32 target depth per cell of the neck's feature grid, metres,
+            0 = none, when the model config has the depth aid (``aux.depth_weight`` > 0,
+            :func:`~insmapper_ros.training.depth.depth_targets`), else None.
     """
 
     images: torch.Tensor
@@ -54,6 +66,7 @@ class Sample:
     index: int
     bev_mask: torch.Tensor | None = None
     pv_mask: torch.Tensor | None = None
+    depth: torch.Tensor | None = None
 
 
 def collate(samples: Sequence[Sample]) -> tuple[torch.Tensor, torch.Tensor, list[Targets]]:
@@ -66,8 +79,35 @@ class BagDataset(FrameCache):
     """Frames of one or more bags for a model input size, decoded once, as training samples.
 
     Takes the arguments of :class:`~insmapper_ros.bags.frame_cache.FrameCache` (bags, model
-    config, optional cache folder and progress callback) and raises what it raises.
+    config, optional cache folder and progress callback) and raises what it raises; with
+    ``aux.depth_weight`` > 0 :meth:`sample` also raises what
+    :class:`~insmapper_ros.training.depth.BagDepth` raises (a bag without depth images).
     """
+
+    def __init__(self, bags: Sequence[str | Path], config: ModelConfig,
+                 cache_dir: str | Path | None = None,
+                 progress: Callable[[int], None] | None = None,
+                 reduced_decode: bool = False) -> None:
+        super().__init__(bags, config, cache_dir, progress, reduced_decode)
+        self._depth: dict[str, BagDepth] = {}  # read on demand (module docstring)
+        self._depth_stamps: dict[str, list[int]] = {}  # bag -> its frames' sample stamps
+        self._depth_frame: list[int] = []  # dataset index -> frame index within its bag
+        if config.aux.depth_weight:
+            for index in range(len(self)):
+                frame = self.frame(index)
+                self._depth_frame.append(len(self._depth_stamps.setdefault(frame.bag, [])))
+                self._depth_stamps[frame.bag].append(frame.stamp_ns)
+
+    @property
+    def decoded_depth_images(self) -> int:
+        """Depth images decoded from the bags so far (0 when all came from the cache)."""
+        return sum(depth.decoded for depth in self._depth.values())
+
+    def _bag_depth(self, bag: str) -> BagDepth:
+        """The depth images of one bag, read (or taken from the cache) on first use."""
+        if bag not in self._depth:
+            self._depth[bag] = BagDepth(bag, self._depth_stamps[bag], self.cache_dir)
+        return self._depth[bag]
 
     def sample(self, index: int, seed: int | None = None, photometric: bool = False,
                image_seed: int | None = None) -> Sample:
@@ -107,4 +147,12 @@ class BagDataset(FrameCache):
             pv_mask = torch.from_numpy(rasterise_pv(
                 frame.ground_truth, projections.numpy(), tuple(image_t.shape[-2:]),
                 self.config.backbone.out_stride))
-        return Sample(image_t, projections, targets, index, bev_mask, pv_mask)
+        depth = None
+        if aux.depth_weight:
+            bag_depth = self._bag_depth(frame.bag)
+            mapping = input_from_image(projections.numpy(), frame.base_from_optical,
+                                       bag_depth.intrinsics)
+            depth = torch.from_numpy(depth_targets(
+                bag_depth.depths_m(self._depth_frame[index]), bag_depth.images_hw, mapping,
+                tuple(image_t.shape[-2:]), self.config.backbone.out_stride))
+        return Sample(image_t, projections, targets, index, bev_mask, pv_mask, depth)

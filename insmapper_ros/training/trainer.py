@@ -19,7 +19,8 @@ Run folder (``out``)::
 
 Optional MapTRv2 aids: with ``aux.bev_seg_classes`` > 0 in the model config, ``loss_seg``
 (:mod:`insmapper_ros.training.bev_seg`) joins the total; with ``aux.pv_seg_weight`` > 0,
-``loss_pv_seg`` (:mod:`insmapper_ros.training.pv_seg`) does; with ``aux.one_to_many_groups`` > 0,
+``loss_pv_seg`` (:mod:`insmapper_ros.training.pv_seg`) does; with ``aux.depth_weight`` > 0,
+``loss_depth`` (:mod:`insmapper_ros.training.depth`) does; with ``aux.one_to_many_groups`` > 0,
 the ``o2m.*`` losses of the one-to-many queries (:mod:`insmapper_ros.training.one_to_many`)
 and their weighted sum ``o2m.loss`` do.
 
@@ -50,12 +51,13 @@ from insmapper_ros.model.checkpoint import save_checkpoint as save_model
 from insmapper_ros.model.config import ModelConfig, config_from_dict, config_to_dict
 from insmapper_ros.model.insmapper import build_model
 from insmapper_ros.model.mapper import cpu_has_fast_bf16
-from insmapper_ros.model.outputs import PV_SEG, ModelOutput
+from insmapper_ros.model.outputs import DEPTH, PV_SEG, ModelOutput
 from insmapper_ros.model.postprocess import bev_range_of
 from insmapper_ros.training.augment import grid_mask
 from insmapper_ros.training.bev_seg import bev_seg_loss
 from insmapper_ros.training.config import TrainConfig, save_train_config
 from insmapper_ros.training.dataset import BagDataset, collate
+from insmapper_ros.training.depth import depth_loss
 from insmapper_ros.training.distributed import DistInfo, barrier, unwrap, wrap_model
 from insmapper_ros.training.feature_cache import BackboneFeatureCache, freeze_backbone
 from insmapper_ros.training.losses import SetCriterion
@@ -64,7 +66,7 @@ from insmapper_ros.training.pv_seg import pv_seg_loss
 from insmapper_ros.training.schedule import build_optimizer, set_lr
 
 # State-dict prefixes of the optional convergence aids, which --init may add or drop.
-AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.', 'pv_seg_head.')
+AUX_PREFIXES = ('one_to_many.', 'bev_seg_head.', 'pv_seg_head.', 'depth_head.')
 # --init across configs: the sections that may differ, and the tensors that must fit regardless
 INIT_MODULE_SECTIONS = ('preset', 'num_classes', 'queries', 'decoder', 'aux')
 IMAGE_PATHWAY_PREFIXES = ('backbone.', 'neck.', 'view_transform.')
@@ -295,9 +297,9 @@ class Trainer:
         warm-up), unlike :meth:`load`. Two cases:
 
         - The configs are equal except for ``aux`` (the convergence aids): the aids' own tensors
-          (``one_to_many.*``, ``bev_seg_head.*``, ``pv_seg_head.*``) keep their fresh
-          initialisation when the checkpoint lacks them and are dropped when this model has
-          none; every other tensor must be there with its shape.
+          (``one_to_many.*``, ``bev_seg_head.*``, ``pv_seg_head.*``, ``depth_head.*``) keep
+          their fresh initialisation when the checkpoint lacks them and are dropped when this
+          model has none; every other tensor must be there with its shape.
         - The configs differ in the query, decoder and head sections only (:data:`INIT_MODULE_
           SECTIONS`; e.g. an imported MapTR checkpoint into InsMapper with its inner-instance
           modules on, or another class count): the image pathway (input, backbone, neck, view
@@ -403,6 +405,11 @@ class Trainer:
             losses['loss_pv_seg'] = pv_seg_loss(output.extras[PV_SEG], masks,
                                                 self.model_config.aux.pv_seg_weight)
             losses['loss'] = losses['loss'] + losses['loss_pv_seg']
+        if DEPTH in output.extras:
+            depths = torch.stack([s.depth for s in samples])
+            losses['loss_depth'] = depth_loss(output.extras[DEPTH], depths,
+                                              self.model_config.aux.depth_weight)
+            losses['loss'] = losses['loss'] + losses['loss_depth']
         if self.one_to_many is not None:
             losses.update(self.one_to_many(floated, targets))
             losses['loss'] = losses['loss'] + losses['o2m.loss']
