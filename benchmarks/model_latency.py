@@ -10,6 +10,9 @@ onnxruntime's CPU provider, fp32 only; needs the ``onnx`` extra). The variants o
 interleaved, one frame each in turn, so that they share the machine's load. Weights are random
 (seeded) unless ``--checkpoint`` is given: latency does not depend on their values. The 1-minute
 load average before and after each preset is printed, because the machine may be shared.
+``--parts`` adds, per torch variant, the median milliseconds of the network's parts (backbone,
+neck, view transform, decoder with its regression heads, classification heads; forward hooks on
+those modules, so the rest of the model time is query preparation and glue).
 
 Examples:
     python benchmarks/model_latency.py --presets small --paths plain fast --precisions fp32 auto \
@@ -17,6 +20,8 @@ Examples:
     python benchmarks/model_latency.py --presets small paper_r50 --precisions fp32 bf16
     python benchmarks/model_latency.py --presets small --paths fast onnxruntime --precisions fp32
     python benchmarks/model_latency.py --presets small --input-size 160x288 --threads 1
+    python benchmarks/model_latency.py --presets small_lite --paths fast --precisions auto \
+        --parts --threads 1
 """
 
 from __future__ import annotations
@@ -65,6 +70,44 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
+# (label, attribute of InsMapper) of the parts --parts times
+PARTS = (('backbone', 'backbone'), ('neck', 'neck'), ('view_transform', 'view_transform'),
+         ('decoder', 'decoder'), ('cls_heads', 'cls_heads'))
+
+
+class PartTimer:
+    """Milliseconds spent in the network's parts (:data:`PARTS`) during each frame, by hooks.
+
+    The class-head ``ModuleList`` is not called itself: its heads are timed and summed.
+    """
+
+    def __init__(self, network: torch.nn.Module) -> None:
+        self.frame: dict[str, float] = {}
+        self.handles = []
+        for label, attr in PARTS:
+            modules = getattr(network, attr)
+            for module in (modules if isinstance(modules, torch.nn.ModuleList) else [modules]):
+                self.handles.append(module.register_forward_pre_hook(self._start(label)))
+                self.handles.append(module.register_forward_hook(self._stop(label)))
+        self._began: dict[str, float] = {}
+
+    def _start(self, label: str):
+        def hook(module, args):
+            self._began[label] = time.perf_counter()
+        return hook
+
+    def _stop(self, label: str):
+        def hook(module, args, output):
+            elapsed = (time.perf_counter() - self._began[label]) * 1e3
+            self.frame[label] = self.frame.get(label, 0.0) + elapsed
+        return hook
+
+    def take(self) -> dict[str, float]:
+        """The last frame's milliseconds by part, and start a new frame."""
+        frame, self.frame = self.frame, {}
+        return frame
+
+
 class OnnxRunner:
     """``MapPredictor.predict_raw``'s preprocessing + an exported file on onnxruntime, CPU fp32."""
 
@@ -87,8 +130,12 @@ class OnnxRunner:
 
 def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: int, warmup: int,
             input_size: tuple[int, int] | None = None, checkpoint: str | None = None,
-            threads: int = 1) -> list[dict]:
-    """Time one preset's (path, precision) variants interleaved; one result dict per variant."""
+            threads: int = 1, parts: bool = False) -> list[dict]:
+    """Time one preset's (path, precision) variants interleaved; one result dict per variant.
+
+    With ``parts``, torch variants also get ``parts_ms``: the median milliseconds by part
+    (:class:`PartTimer`).
+    """
     config = preset(name)
     if input_size is not None:
         config = config.replace(input=dataclasses.replace(config.input, height=input_size[0],
@@ -111,6 +158,9 @@ def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: in
                                                         fast=path == 'fast')
     bev_range = bev_range_of(config.bev_range_m)
     times = {key: ([], [], []) for key in runners}  # predict, model, decode ms
+    timers = {key: PartTimer(runner.runner) for key, runner in runners.items()
+              if parts and isinstance(runner, MapPredictor)}
+    part_times = {key: [] for key in timers}
     load_before = _load()
     for i in range(warmup + repeats):
         for key, runner in runners.items():
@@ -123,10 +173,13 @@ def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: in
                 start = time.perf_counter()
                 postprocess(output, bev_range)
                 decode_ms = (time.perf_counter() - start) * 1e3
+            frame_parts = timers[key].take() if key in timers else None
             if i >= warmup:
                 for store, value in zip(times[key], (pre_ms + model_ms, model_ms, decode_ms),
                                         strict=True):
                     store.append(value)
+                if frame_parts is not None:
+                    part_times[key].append(frame_parts)
     load_after = _load()
     results = []
     for (path, precision), runner in runners.items():
@@ -141,6 +194,9 @@ def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: in
             'decode_median_ms': float(np.median(decode_ms)),
             'params_m': params / 1e6, 'trainable_m': trainable / 1e6,
             'load_before': load_before, 'load_after': load_after,
+            'parts_ms': {label: float(np.median([f.get(label, 0.0) for f in part_times[
+                path, precision]])) for label, _ in PARTS} if (path, precision) in timers
+            else None,
         })
     return results
 
@@ -160,6 +216,8 @@ def main() -> None:
     parser.add_argument('--warmup', type=int, default=3, help='untimed frames first')
     parser.add_argument('--threads', type=int, default=None,
                         help='torch.set_num_threads (default: torch default)')
+    parser.add_argument('--parts', action='store_true',
+                        help='also print median ms by network part (forward hooks)')
     parser.add_argument('--input-size', default=None,
                         help='override the network input as HxW, e.g. 176x320 (for sweeps)')
     args = parser.parse_args()
@@ -185,7 +243,7 @@ def main() -> None:
                 if (path, precision) not in variants:
                     variants.append((path, precision))
         results = measure(name, variants, args.device, args.repeats, args.warmup, input_size,
-                          args.checkpoint, torch.get_num_threads())
+                          args.checkpoint, torch.get_num_threads(), args.parts)
         for r in results:
             label = r['precision'] if r['precision'] == r['resolved'] else \
                 f'{r["precision"]}>{r["resolved"]}'
@@ -194,6 +252,11 @@ def main() -> None:
                   f'{r["decode_median_ms"]:16.2f}  {r["median_ms"] / results[0]["median_ms"]:5.2f}'
                   f'  {r["params_m"]:8.2f}  {r["trainable_m"]:11.2f}'
                   f'  {r["load_before"]:.2f}/{r["load_after"]:.2f}', flush=True)
+        for r in results:
+            if r['parts_ms'] is not None:
+                shares = '  '.join(f'{label} {ms:.1f}' for label, ms in r['parts_ms'].items())
+                print(f'{r["preset"]:10s} {r["path"]:12s} {r["precision"]:9s} parts median ms: '
+                      f'{shares}', flush=True)
 
 
 if __name__ == '__main__':

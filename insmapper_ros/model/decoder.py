@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from insmapper_ros.errors import ConfigError
-from insmapper_ros.model.aggregation import FeatureAggregation
+from insmapper_ros.model.aggregation import FeatureAggregation, attend_grouped
 from insmapper_ros.model.config import DECODER_SELF_ATTENTIONS
 from insmapper_ros.model.deformable_attention import DeformableAttention
 from insmapper_ros.model.heads import RegressionHead, full_precision, inverse_sigmoid
@@ -80,33 +80,26 @@ class DecoderLayer(nn.Module):
 
     def _self_attend(self, content: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
         """The self-attention block(s) with residual and norm, (B, Q*P, d) -> (B, Q*P, d)."""
-        if self.self_attention == 'full':
-            qk = content + query_pos
-            attn = self.self_attn(qk, qk, content, need_weights=False)[0]
-            return self.norm_self(content + self.self_dropout(attn))
         batch, total, dims = content.shape
+        qk = content + query_pos
+        if self.self_attention == 'full':
+            # (B, Q*P, d) -> (B, Q*P, 1, d): one sequence of all Q*P queries
+            attn = attend_grouped(self.self_attn, qk[:, :, None], content[:, :, None])
+            return self.norm_self(content + self.self_dropout(attn.reshape(batch, total, dims)))
         points = self.points_per_instance
         instances = total // points
-
-        def across(x: torch.Tensor) -> torch.Tensor:
-            # (B, Q*P, d) -> (B*P, Q, d): one sequence of the Q instances per point index
-            return x.reshape(batch, instances, points, dims).transpose(1, 2).reshape(
-                batch * points, instances, dims)
-
-        seq, pos = across(content), across(query_pos)
-        qk = seq + pos
-        attn = self.self_attn(qk, qk, seq, need_weights=False)[0]
-        attn = attn.reshape(batch, points, instances, dims).transpose(1, 2).reshape(
-            batch, total, dims)
-        content = self.norm_self(content + self.self_dropout(attn))
+        # (B, Q*P, d) -> (B, Q, P, d): one sequence of the Q instances per point index
+        attn = attend_grouped(self.self_attn, qk.view(batch, instances, points, dims),
+                              content.view(batch, instances, points, dims))
+        content = self.norm_self(content + self.self_dropout(attn.reshape(batch, total, dims)))
         if self.self_attn_intra is None:
             return content
-        # (B, Q*P, d) -> (B*Q, P, d): one sequence of its P points per instance
-        seq = content.reshape(batch * instances, points, dims)
-        qk = seq + query_pos.reshape(batch * instances, points, dims)
-        attn = self.self_attn_intra(qk, qk, seq, need_weights=False)[0].reshape(
-            batch, total, dims)
-        return self.norm_self_intra(content + self.self_dropout(attn))
+        # (B, Q*P, d) -> (B*Q, P, 1, d): one sequence of its P points per instance
+        qk = (content + query_pos).view(batch * instances, points, 1, dims)
+        attn = attend_grouped(self.self_attn_intra, qk,
+                              content.view(batch * instances, points, 1, dims))
+        return self.norm_self_intra(content + self.self_dropout(attn.reshape(batch, total,
+                                                                            dims)))
 
     def _aggregate(self, content: torch.Tensor, query_pos: torch.Tensor) -> torch.Tensor:
         if self.aggregation is None:

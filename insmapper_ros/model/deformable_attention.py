@@ -11,7 +11,10 @@ ONNX operator), and :func:`deformable_sample_gather`, the same bilinear sum as o
 ``embedding_bag`` (gather the four corners of every point, weighted by bilinear x attention
 weight) in float32 also under autocast, used at inference. On this project's CPU the gather is
 3-8x faster than ``grid_sample`` + weighted sum (bf16 ``grid_sample`` is about 2.5x slower than
-fp32 on CPU; docs/model.md "Fast path").
+fp32 on CPU; docs/model.md "Fast path"). The gather indexes the value map in its
+(B, H*W, M, D) layout (no permuted copy), takes the four corners of all points in one set of
+operations, and :class:`DeformableAttention` computes its weights' softmax with
+:func:`last_axis_softmax` there.
 """
 
 from __future__ import annotations
@@ -115,33 +118,63 @@ def deformable_sample_gather(value: torch.Tensor, spatial_shape: tuple[int, int]
     _, queries, _, points, _ = sampling_locations.shape
     height, width = spatial_shape
     dtype = torch.promote_types(value.dtype, torch.float32)  # bf16 / fp16 -> float32
+    device = value.device
+    count = batch * queries * heads * points  # N sampling points, row-major over (B, L, M, S)
     with full_precision(value):
-        # (B, H*W, M, D) -> (B*M*H*W, D): row (b * M + m) * H*W + y * W + x
-        table = value.to(dtype).permute(0, 2, 1, 3).reshape(batch * heads * height * width, dims)
+        # (B, H*W, M, D) -> (B*H*W*M, D): row (b * H*W + y * W + x) * M + m, no copy
+        table = value.to(dtype).reshape(batch * height * width * heads, dims)
+        # (B, L, M, S, 2) -> (2, N): an x and a y plane, so that no operation below runs
+        # along an axis of 2 or 4 entries (CPU kernels vectorise along the last axis)
+        xy = sampling_locations.reshape(count, 2).t().to(dtype).contiguous()
+        size = torch.tensor([[width], [height]], device=device)  # (2, 1)
         # align_corners=False: pixel x covers [x, x + 1) of loc * size, centre at x + 0.5
-        scale = torch.tensor([width, height], dtype=dtype, device=value.device)
-        xy = sampling_locations.to(dtype) * scale - 0.5  # (B, L, M, S, 2)
-        corner = xy.floor()
-        frac = xy - corner
-        corner = corner.long()
-        x0, y0, fx, fy = corner[..., 0], corner[..., 1], frac[..., 0], frac[..., 1]
-        # (B, 1, M, 1) first table row of each (sample, head)
-        base = (torch.arange(batch, device=value.device)[:, None, None, None] * heads
-                + torch.arange(heads, device=value.device)[None, None, :, None]) * (height * width)
-        weights = attention_weights.to(dtype)
-        rows, row_weights = [], []
-        for dy, wy in ((0, 1.0 - fy), (1, fy)):
-            for dx, wx in ((0, 1.0 - fx), (1, fx)):
-                x, y = x0 + dx, y0 + dy
-                inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-                rows.append(base + y.clamp(0, height - 1) * width + x.clamp(0, width - 1))
-                row_weights.append(wx * wy * weights * inside)
-        # 4 x (B, L, M, S) -> (B*L*M, S*4) bags
-        rows = torch.stack(rows, -1).view(batch * queries * heads, points * 4)
-        row_weights = torch.stack(row_weights, -1).view(batch * queries * heads, points * 4)
-        out = F.embedding_bag(rows, table, per_sample_weights=row_weights, mode='sum')
+        xy = xy * size.to(dtype) - 0.5
+        low = xy.floor()
+        frac = xy - low
+        # (2, 2, N): the low and high neighbour (first axis) along x and y (second axis)
+        cells = low.long() + torch.arange(2, device=device).view(2, 1, 1)
+        inside = (cells >= 0) & (cells < size)
+        # bilinear weight of each neighbour along each axis, 0 outside the map (zero padding)
+        axis_weights = torch.stack([1.0 - frac, frac]) * inside
+        cells = torch.minimum(cells.clamp_(min=0), size - 1)
+        # (N,) first table row of each point's (sample, head): b * H*W*M + m
+        first = (torch.arange(batch, device=device).view(batch, 1, 1, 1) * (height * width * heads)
+                 + torch.arange(heads, device=device).view(1, 1, heads, 1))
+        first = first.expand(batch, queries, heads, points).reshape(count)
+        # (2 dy, 2 dx, N) table rows and weights of the four corners
+        rows = (cells[:, 1] * (width * heads) + first)[:, None] + cells[None, :, 0] * heads
+        corner_weights = axis_weights[None, :, 0] * axis_weights[:, None, 1]  # wx * wy
+        corner_weights = corner_weights * attention_weights.to(dtype).reshape(count)
+        # (2, 2, N) -> (N, 4) -> (B*L*M, S*4) bags, the corners of each point in turn
+        bags = batch * queries * heads
+        out = F.embedding_bag(rows.view(4, count).t().reshape(bags, points * 4), table,
+                              per_sample_weights=corner_weights.view(4, count).t().reshape(
+                                  bags, points * 4), mode='sum')
     # (B*L*M, D) -> (B, L, M*D)
     return out.view(batch, queries, heads * dims).to(value.dtype)
+
+
+def last_axis_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """``logits.softmax(-1)`` in float32 (float64 stays), for a short last axis.
+
+    PyTorch's CPU softmax over a last axis of a few entries (the 4 or 15 weights of an
+    attention head) runs 3-7x slower than over the first axis of the transposed
+    (T, rest) copy, which vectorises across the rows; this computes that one and returns its
+    transposed view.
+
+    Args:
+        logits: (..., T).
+
+    Returns:
+        (..., T) float32 softmax over the last axis (a non-contiguous view).
+    """
+    length = logits.shape[-1]
+    dtype = torch.promote_types(logits.dtype, torch.float32)
+    # (..., T) -> (T, rest), one copy
+    flat = torch.empty(length, logits.numel() // length, dtype=dtype, device=logits.device)
+    flat.copy_(logits.reshape(-1, length).t())
+    with full_precision(logits):
+        return flat.softmax(0).t().view(logits.shape)
 
 
 class DeformableAttention(nn.Module):
@@ -205,10 +238,14 @@ class DeformableAttention(nn.Module):
         v = self.value_proj(value).view(batch, height * width, self.num_heads, -1)
         offsets = self.sampling_offsets(q).view(batch, queries, self.num_heads,
                                                 self.num_points, 2)
-        weights = self.attention_weights(q).view(batch, queries, self.num_heads, self.num_points)
-        weights = weights.softmax(-1)
+        logits = self.attention_weights(q).view(batch, queries, self.num_heads,
+                                                self.num_points)
         # offsets are in value-map cells: normalise by (W, H)
         normaliser = torch.tensor([width, height], dtype=offsets.dtype, device=offsets.device)
         locations = reference_points[:, :, None, None, :] + offsets / normaliser
-        out = deformable_sample(v, spatial_shape, locations, weights)
+        if needs_reference_kernel(v, locations, logits):
+            out = deformable_sample_grid(v, spatial_shape, locations, logits.softmax(-1))
+        else:
+            out = deformable_sample_gather(v, spatial_shape, locations,
+                                           last_axis_softmax(logits))
         return query + self.dropout(self.output_proj(out))

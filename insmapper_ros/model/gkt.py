@@ -36,13 +36,17 @@ projected pillar cells, their validity, and per camera the BEV cells it sees, th
 tap indices and the head mask: :class:`GatherPlan`) is the same for every frame while the
 calibration is unchanged. With :attr:`GKTViewTransformer.rig_cache` on (the inference
 :class:`~insmapper_ros.model.mapper.MapPredictor` turns it on; training never does) the last rig's
-values are kept, keyed on the projection tensor's values, image size and feature-map size.
+values are kept, keyed on the projection tensor's values, image size and feature-map size; so
+are the BEV queries, positional encoding and reference points in the compute dtype (they depend
+on the weights only).
 
 Two kernels sum the taps: the per-camera loop (:func:`gkt_gather`, 15 gathers per camera),
 used whenever autograd records or the model is traced for ONNX export, and, at inference, one
 ``embedding_bag`` over :attr:`GatherPlan.bags` (every camera's taps of a cell and head in one
 bag, built once per plan, so once per rig with the cache), summed in float32 also under
-autocast. Tests check that both give the same output.
+autocast, with the tap weights' softmax as
+:func:`~insmapper_ros.model.deformable_attention.last_axis_softmax`. Tests check that both give
+the same output.
 """
 
 from __future__ import annotations
@@ -54,7 +58,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from insmapper_ros.model.deformable_attention import DeformableAttention, needs_reference_kernel
+from insmapper_ros.model.deformable_attention import (
+    DeformableAttention,
+    last_axis_softmax,
+    needs_reference_kernel,
+)
 from insmapper_ros.model.heads import full_precision
 from insmapper_ros.model.maptr_encoder import CanBusMLP, TemporalSelfAttention
 
@@ -275,15 +283,20 @@ class GeometryKernelAttention(nn.Module):
         heads = self.num_heads
         if plan is None:
             plan = self.gather_plan(uv_cells, valid, (h, w))
-        weights = self.attention_weights(query if self.maptr else query + query_pos)
-        weights = weights.view(batch, queries, heads, -1).softmax(-1)  # (B, L, M, T)
-        # (B, N, d, h, w) -> (B, N, h*w, M, D)
-        value = self.value_proj(features.flatten(3).transpose(2, 3))
+        logits = self.attention_weights(query if self.maptr else query + query_pos)
+        logits = logits.view(batch, queries, heads, -1)  # (B, L, M, T)
+        # (B, N, d, h, w) -> (B, N, h*w, d)
+        tokens = features.flatten(3).transpose(2, 3)
+        if not needs_reference_kernel(features, self.value_proj.weight):
+            # a transposed 3-D input makes F.linear a batched matmul over a weight copy
+            tokens = tokens.contiguous()
+        # (B, N, h*w, d) -> (B, N, h*w, M, D)
+        value = self.value_proj(tokens)
         value = value.view(batch, cams, h * w, heads, dims // heads)
-        if needs_reference_kernel(value, weights):
-            out = self._gather_per_camera(value, weights, plan, query.dtype)
+        if needs_reference_kernel(value, logits):
+            out = self._gather_per_camera(value, logits.softmax(-1), plan, query.dtype)
         else:
-            out = self._gather_bags(value, weights, plan, query.dtype)
+            out = self._gather_bags(value, last_axis_softmax(logits), plan, query.dtype)
         hits = plan.hits.to(out.dtype)
         out = out / hits.clamp(min=1.0)[..., None]
         return query + self.dropout(self.output_proj(out))
@@ -331,7 +344,7 @@ class GeometryKernelAttention(nn.Module):
         compute = torch.promote_types(value.dtype, torch.float32)  # bf16 / fp16 -> float32
         with full_precision(value):
             # (B, L, M, 1, T) * (B, L, M, C, T) -> (B*L*M, C*T) per-tap weights
-            tap_weights = (weights.to(compute)[:, :, :, None, :] * keep).view(rows.shape)
+            tap_weights = (weights.to(compute)[:, :, :, None, :] * keep).reshape(rows.shape)
             table = value.to(compute).reshape(-1, head_dims)  # (B*N*h*w*M, D)
             out = F.embedding_bag(rows, table, per_sample_weights=tap_weights, mode='sum')
         # (B*L*M, D) -> (B, L, M*D)
@@ -399,7 +412,8 @@ class GKTViewTransformer(nn.Module):
     Attributes:
         rig_cache: reuse the last rig's projected cells and :class:`GatherPlan` while the
             projections, image size and feature-map size are unchanged (eval mode only; off by
-            default, :class:`~insmapper_ros.model.mapper.MapPredictor` turns it on).
+            default, :class:`~insmapper_ros.model.mapper.MapPredictor` turns it on), and the
+            BEV inputs of :meth:`_bev_inputs` while their weights are.
     """
 
     def __init__(self, embed_dims: int, ffn_dims: int, bev_x: int, bev_y: int,
@@ -414,6 +428,7 @@ class GKTViewTransformer(nn.Module):
         self.feature_stride = feature_stride
         self.rig_cache = False
         self._cached_rig: tuple[tuple, tuple[torch.Tensor, torch.Tensor, GatherPlan]] | None = None
+        self._cached_bev_inputs: tuple[tuple, tuple[torch.Tensor, ...]] | None = None
         self.min_depth = MAPTR_MIN_DEPTH if sampling == 'maptr' else _MIN_DEPTH_M
         self.can_bus_mlp = CanBusMLP(embed_dims) if can_bus else None
         self.level_embeds = (nn.Parameter(torch.empty(1, embed_dims).normal_())
@@ -446,6 +461,25 @@ class GKTViewTransformer(nn.Module):
         pos = torch.cat([self.pos_x.weight[None, :, :].expand(bev_y, -1, -1),
                          self.pos_y.weight[:, None, :].expand(-1, bev_x, -1)], -1)
         return pos.flatten(0, 1)
+
+    def _bev_inputs(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(1, Y*X, d) BEV queries, (1, Y*X, d) positional encoding, (1, Y*X, 2) references.
+
+        In ``dtype``. They depend on the weights only: with :attr:`rig_cache` on, in eval mode
+        and without autograd they are kept while those weights (identity and version counter)
+        and ``dtype`` are unchanged, as the rig.
+        """
+        params = (self.bev_queries.weight, self.pos_x.weight, self.pos_y.weight)
+        key = None
+        if self.rig_cache and not self.training and not torch.is_grad_enabled():
+            key = (dtype, tuple((id(p), p._version) for p in params))
+            if self._cached_bev_inputs is not None and self._cached_bev_inputs[0] == key:
+                return self._cached_bev_inputs[1]
+        inputs = (self.bev_queries.weight.to(dtype)[None],
+                  self.positional_encoding().to(dtype)[None], self.bev_ref.to(dtype)[None])
+        if key is not None:
+            self._cached_bev_inputs = (key, inputs)
+        return inputs
 
     def rig_geometry(self, projections: torch.Tensor, image_size: tuple[int, int],
                      feature_size: tuple[int, int]
@@ -513,13 +547,11 @@ class GKTViewTransformer(nn.Module):
                                                                           None]
         uv_cells, valid, plan = self.rig_geometry(projections, image_size,
                                                   tuple(features.shape[-2:]))
-        bev = self.bev_queries.weight.to(features.dtype)[None].expand(batch, -1, -1)
+        bev, pos, ref = (t.expand(batch, -1, -1) for t in self._bev_inputs(features.dtype))
         if self.can_bus_mlp is not None:
             if can_bus is None:
                 can_bus = features.new_zeros(batch, self.can_bus_mlp.num_values)
             bev = bev + self.can_bus_mlp(can_bus.to(features.dtype))[:, None, :]
-        pos = self.positional_encoding().to(features.dtype)[None].expand(batch, -1, -1)
-        ref = self.bev_ref.to(features.dtype)[None].expand(batch, -1, -1)
         for layer in self.layers:
             bev = layer(bev, pos, self.bev_shape, ref, features, uv_cells, valid, plan)
         # (B, Y*X, d) -> (B, d, Y, X)

@@ -313,6 +313,11 @@ class MapPredictor:
         """The underlying network (eval mode)."""
         return self._model
 
+    @property
+    def runner(self) -> InsMapper:
+        """The network that runs: the fast path's inference copy, else :attr:`model`."""
+        return self._runner
+
     def _autocast(self) -> AbstractContextManager:
         if self._precision == 'fp32':
             return nullcontext()
