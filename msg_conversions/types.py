@@ -47,13 +47,23 @@ class RclpyTypes:
 
     backend = 'rclpy'
 
+    def __init__(self) -> None:
+        # name -> class: the node builds about 1,000 messages per output, so the import
+        # machinery is asked once per type instead
+        self._classes: dict[str, type] = {}
+
     def msg(self, name: str) -> type:
         """Import ``<pkg>.msg.<Name>``; raises :class:`ConversionError` when missing."""
-        pkg, kind, cls = _split(name)
+        cls = self._classes.get(name)
+        if cls is not None:
+            return cls
+        pkg, kind, cls_name = _split(name)
         try:
-            return getattr(importlib.import_module(f'{pkg}.{kind}'), cls)
+            cls = getattr(importlib.import_module(f'{pkg}.{kind}'), cls_name)
         except (ImportError, AttributeError) as err:
             raise ConversionError(f'message type {name!r} is not importable: {err}') from err
+        self._classes[name] = cls
+        return cls
 
     def make(self, msgtype: str, /, **fields: Any) -> Any:
         """Construct; rclpy fills defaults itself."""

@@ -233,3 +233,15 @@ def test_unknown_camera_and_bad_config():
     with pytest.raises(ConfigError, match='queue_size'):
         SyncConfig(cameras=('a',), queue_size=0)
 
+
+
+def test_holds_names_queued_messages_only():
+    sync = make_sync(('a', 'b'))
+    first, late = object(), object()
+    assert sync.add('a', T0, first, 0) is None
+    assert sync.holds('a', first) and not sync.holds('b', first)
+    s = sync.add('b', T0, 'b0', 1)
+    assert s is not None and s.messages == (first, 'b0')
+    assert not sync.holds('a', first)  # emitted: no longer queued
+    assert sync.add('a', T0 - 10 * MS, late, 2) is None  # before the last set: late, dropped
+    assert not sync.holds('a', late)

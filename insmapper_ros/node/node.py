@@ -66,7 +66,7 @@ from insmapper_ros.online.sync import SyncConfig, SyncedSet, Synchronizer
 from insmapper_ros.online.worker import LatestWinsWorker
 from insmapper_ros.topics import TF_STATIC_TOPIC, optical_frame
 from msg_conversions.errors import ConversionError
-from msg_conversions.map_elements import elements_to_markers, elements_to_msg
+from msg_conversions.map_elements import elements_to_msg, map_msg_to_markers
 from msg_conversions.motion import imu_to_reading, odometry_to_reading
 from msg_conversions.time import stamp_to_ns
 from msg_conversions.transform import StaticTransformStore, transform_to_matrix
@@ -294,6 +294,10 @@ class InsMapperNode(Node):
                 synced = self._sync.add(camera, stamp_ns, msg, receipt_ns)
                 jumped = self._sync.time_jumps != jumps
                 failures = self._sync.pop_failures()
+                queued = self._sync.holds(camera, msg) or (
+                    synced is not None and any(m is msg for m in synced.messages))
+            if queued:  # decode it while the rest of its set arrives
+                self._assembler.prefetch(camera, msg)
             if jumped:
                 self.get_logger().warning(f'{camera}: stamp {stamp_ns} ns: the cameras jumped '
                                           'back in time; synchronisation restarted')
@@ -422,10 +426,10 @@ class InsMapperNode(Node):
         self._output_rate.tick(publish_ns)
         self._latency.add_ms(processing_ms)
         self._model_time.add_ms(model_ms)
-        # Markers are for people: built after the typed map is out, off its latency path.
+        # Markers are for people: built after the typed map is out, off its latency path, from
+        # the published message's points (published and never changed, so they can be shared).
         if p.output_markers:
-            self._pub_markers.publish(
-                elements_to_markers(elements, self._types, synced.stamp_ns, p.frame_id))
+            self._pub_markers.publish(map_msg_to_markers(msg, self._types))
 
     def _on_worker_error(self, synced: SyncedSet, err: BaseException) -> None:
         self._skipped += 1

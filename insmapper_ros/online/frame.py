@@ -13,6 +13,15 @@ ROS-free (the conversions accept rclpy and rosbags messages alike). Bad input ne
   CameraInfo size, or the decoded size with the CameraInfo size (reduced by the decode factor);
 - ``calibration``: intrinsics or extrinsics are non-finite or degenerate.
 
+Decoding ahead (:meth:`FrameAssembler.prefetch`, issue 13): the node hands each image the
+synchroniser queued to the assembler as it arrives; if it passes the same checks, it starts
+decoding on the pool at once, so that when the set's last image arrives only that image is
+still decoding. It is bounded as tightly as the set's own decoding (issue 14 item 1): an image
+is decoded only after its checks (a JPEG bomb never is), at most one image per camera is
+decoded ahead, and the next :meth:`~FrameAssembler.assemble` takes or drops every image
+decoded ahead for its cameras, so no decoded image outlives the next set and the decode work
+per assembled set is at most twice its own (docs/node.md, "Inference and outputs").
+
 Reduced decoding (``decode_min_size``): a JPEG is decoded at 1/2, 1/4 or 1/8 of its size when
 that still covers the given size (twice the network input, :func:`reduced_decode_size`), about
 2x faster for a 1600x900 camera at 1/2 (docs/model.md, "Fast path"); its intrinsics are
@@ -124,12 +133,13 @@ class FrameInputs:
 class FrameAssembler:
     """Holds the latest CameraInfo per camera and assembles sets into :class:`FrameInputs`.
 
-    Only the cameras of a chosen set are decoded, and only after the cheap checks pass
-    (CameraInfo, transform, the image size read from the JPEG / PNG header against the
-    CameraInfo size, calibration): a small file whose header claims a huge size is a ``size``
-    fault and is never decoded, and no decoded image outlives its set (issue 14 item 1). The
-    checked cameras of a set decode in parallel on a small thread pool (OpenCV's decoder
-    releases the GIL); pool jobs only decode, so the pool cannot deadlock.
+    An image is decoded only after the cheap checks pass (CameraInfo, transform, the image size
+    read from the JPEG / PNG header against the CameraInfo size, calibration): a small file
+    whose header claims a huge size is a ``size`` fault and is never decoded. The checked
+    cameras of a set decode in parallel on a small thread pool (OpenCV's decoder releases the
+    GIL), each either ahead of the set (:meth:`prefetch`: at most one image per camera, taken
+    or dropped by the next :meth:`assemble`, so no decoded image outlives the next set) or when
+    the set is assembled; pool jobs only decode, so the pool cannot deadlock.
 
     Args:
         cameras: camera names in model order.
@@ -153,11 +163,46 @@ class FrameAssembler:
         self._intrinsics: dict[str, Intrinsics | str] = {}
         self._pool = (ThreadPoolExecutor(decode_threads, thread_name_prefix='insmapper_decode')
                       if decode_threads > 1 else None)
+        # camera -> its image decoding ahead of its set (at most one per camera)
+        self._ahead: dict[str, _Ahead] = {}
+        self._closed = False
 
     def close(self) -> None:
-        """Stop the decode threads."""
+        """Stop the decode threads and drop the images decoded ahead."""
+        with self._lock:
+            ahead, self._ahead, self._closed = self._ahead, {}, True
+        for entry in ahead.values():
+            entry.future.cancel()
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def prefetch(self, camera: str, msg: object) -> bool:
+        """Start decoding ``camera``'s image ``msg`` before its set is complete.
+
+        Call it for an image the synchroniser queued (or whose arrival completed a set). It
+        does nothing without decode threads, after :meth:`close`, while an image of ``camera``
+        decoded ahead waits for the next :meth:`assemble`, or when the image fails a check (the
+        set that uses it reports the fault when it is assembled).
+
+        Returns:
+            True if the decode was started.
+        """
+        if self._pool is None:
+            return False
+        with self._lock:
+            if camera in self._ahead:
+                return False
+        try:
+            checked = self._check(camera, msg)
+        except _Fault:
+            return False
+        with self._lock:
+            if camera in self._ahead or self._closed:
+                return False
+            _, future = self._start_decode(checked)
+            assert future is not None  # there is a pool
+            self._ahead[camera] = _Ahead(msg, _pixels(checked.model), future)
+        return True
 
     def set_camera_info(self, camera: str, msg: object) -> str | None:
         """Store a CameraInfo for ``camera``; returns the reason it is invalid, or None.
@@ -173,15 +218,19 @@ class FrameAssembler:
         return value if isinstance(value, str) else None
 
     def assemble(self, synced: SyncedSet) -> FrameInputs:
-        """Check, then decode, every camera of ``synced``.
+        """Check, then decode, every camera of ``synced`` (or take its decode ahead).
 
         Raises:
             FrameFaults: listing each camera that is unusable (all are checked; the cameras
                 that pass the checks are decoded, so their decode faults are listed too).
         """
+        ahead = self._take_ahead(synced)
         checked = [self._checked(camera, msg)
                    for camera, msg in zip(synced.cameras, synced.messages, strict=True)]
-        jobs = [c if isinstance(c, CameraFault) else self._start_decode(c) for c in checked]
+        jobs = [c if isinstance(c, CameraFault)
+                else self._start_decode(c, ahead.pop(c.camera, None)) for c in checked]
+        for entry in ahead.values():  # cameras that failed a check
+            entry.future.cancel()
         results = [job if isinstance(job, CameraFault) else self._decoded(job) for job in jobs]
         faults = [r for r in results if isinstance(r, CameraFault)]
         if faults:
@@ -224,10 +273,31 @@ class FrameAssembler:
             raise _Fault('decode', str(err)) from err
         return _Checked(camera, msg, model, factor)
 
-    def _start_decode(self, checked: _Checked) -> tuple[_Checked, Future | None]:
+    def _take_ahead(self, synced: SyncedSet) -> dict[str, _Ahead]:
+        """Remove every image decoded ahead for the set's cameras; return the set's own.
+
+        The others (older images of a set that never formed or was dropped, or an image that
+        arrived after this set formed) are cancelled or left to finish unreferenced.
+        """
+        with self._lock:
+            entries = {c: self._ahead.pop(c) for c in synced.cameras if c in self._ahead}
+        own = dict(zip(synced.cameras, synced.messages, strict=True))
+        for camera, entry in list(entries.items()):
+            if entry.msg is not own[camera]:
+                entry.future.cancel()
+                del entries[camera]
+        return entries
+
+    def _start_decode(self, checked: _Checked,
+                      ahead: _Ahead | None = None) -> tuple[_Checked, Future | None]:
+        """The decode of a checked camera: its decode ahead if that used the same size."""
+        pixels = _pixels(checked.model)
+        if ahead is not None:
+            if ahead.pixels == pixels:  # else the CameraInfo changed since: decode again
+                return checked, ahead.future
+            ahead.future.cancel()
         if self._pool is None:
             return checked, None
-        pixels = checked.model.width * checked.model.height
         return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels,
                                           self._decode_min_size)
 
@@ -237,8 +307,7 @@ class FrameAssembler:
         model = checked.model
         try:
             rgb = (future.result() if future is not None
-                   else image_msg_to_rgb(checked.msg, model.width * model.height,
-                                         self._decode_min_size))
+                   else image_msg_to_rgb(checked.msg, _pixels(model), self._decode_min_size))
         except ConversionError as err:
             return CameraFault(checked.camera, 'decode', str(err))
         mismatch = decoded_size_mismatch(rgb, model.width, model.height, checked.factor)
@@ -256,6 +325,20 @@ class _Checked:
     msg: object
     model: CameraModel
     factor: int
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """An image decoding ahead of its set: the message, its pixel limit and the pool job."""
+
+    msg: object
+    pixels: int
+    future: Future
+
+
+def _pixels(model: CameraModel) -> int:
+    """The pixel limit an image of ``model`` is decoded with: its CameraInfo size."""
+    return model.width * model.height
 
 
 class _Fault(Exception):

@@ -310,6 +310,10 @@ class Synchronizer:
             return None
         return self._emit(found)
 
+    def holds(self, camera: str, message: Any) -> bool:
+        """True while ``message`` is queued for ``camera`` (it may still become part of a set)."""
+        return any(entry.message is message for entry in self._queues[camera])
+
     def pop_failures(self) -> list[SyncFailure]:
         """Failures recorded since the last call, oldest first."""
         failures, self._failures = self._failures, []

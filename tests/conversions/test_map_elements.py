@@ -7,6 +7,7 @@ from msg_conversions.map_elements import (
     CLASS_COLORS,
     elements_to_markers,
     elements_to_msg,
+    map_msg_to_markers,
     msg_to_elements,
 )
 from msg_conversions.time import stamp_to_ns
@@ -57,6 +58,21 @@ def test_markers(types):
             CLASS_COLORS[marker.ns][:3])
         np.testing.assert_allclose([[p.x, p.y] for p in marker.points], element.points_m)
     assert CLASS_COLORS['boundary'][1] > 0.5 and CLASS_COLORS['divider'][0] == 1.0
+
+
+def test_markers_of_a_map_message_equal_the_markers_of_its_elements(types):
+    elements = _elements()
+    msg = elements_to_msg(elements, types, 99, 'base_link')
+    direct = elements_to_markers(elements, types, 99, 'base_link').markers
+    shared = map_msg_to_markers(msg, types).markers
+    assert len(shared) == len(direct) == len(elements) + 1
+    for a, b in zip(direct, shared, strict=True):
+        assert (a.action, a.type, a.ns, a.id) == (b.action, b.type, b.ns, b.id)
+        assert stamp_to_ns(b.header.stamp) == 99 and b.header.frame_id == 'base_link'
+        assert (a.color.r, a.color.g, a.color.b, a.color.a, a.scale.x) == (
+            b.color.r, b.color.g, b.color.b, b.color.a, b.scale.x)
+        assert [(p.x, p.y, p.z) for p in a.points] == [(p.x, p.y, p.z) for p in b.points]
+    assert shared[1].points[0] is msg.elements[0].points[0]  # shared, not rebuilt
 
 
 @pytest.mark.parametrize(('element', 'match'), [

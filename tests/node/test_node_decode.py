@@ -1,4 +1,4 @@
-"""The node decodes JPEGs reduced to its model's letterbox input (``input.reduced_decode``)."""
+"""How the node decodes: reduced to a letterbox input (``input.reduced_decode``), and ahead."""
 
 from types import SimpleNamespace
 
@@ -56,3 +56,31 @@ def test_the_node_decodes_at_full_size_when_off_or_for_a_fixed_scale_model(param
     assert sizes == [(W, H)] * len(CAMS)
     for k in intrinsics:
         np.testing.assert_allclose(k, K)
+
+
+def test_the_node_decodes_each_image_once_starting_as_it_arrives(monkeypatch):
+    import insmapper_ros.online.frame as frame_module
+    decoded = []
+    real = frame_module.image_msg_to_rgb
+    monkeypatch.setattr(frame_module, 'image_msg_to_rgb',
+                        lambda msg, max_pixels, min_size=None:
+                        decoded.append(msg) or real(msg, max_pixels, min_size))
+    frames = 3
+    with Harness(FakePredictor()) as h:
+        assembler = h.node._assembler
+        if assembler._pool is None:
+            pytest.skip('one CPU: the node decodes inline, nothing ahead')
+        started = []
+        prefetch = assembler.prefetch
+        monkeypatch.setattr(assembler, 'prefetch',
+                            lambda camera, msg: started.append((camera, prefetch(camera, msg)))
+                            or started[-1][1])
+        h.setup_calibration()
+        h.wait_for(lambda: all(f'{c}_optical' in h.node._tf.frames for c in CAMS), 'tf')
+        for k in range(frames):
+            h.wait_output(h.publish_frame(k))
+            h.wait_for(lambda k=k: len(h.markers) == k + 1, 'markers')  # worker done with k
+    # every image of every set was queued, decoded ahead (each camera's slot was free: the
+    # previous set had taken it) and not decoded again by its set
+    assert sorted(started) == sorted([(c, True) for c in CAMS] * frames)
+    assert len(decoded) == frames * len(CAMS)
