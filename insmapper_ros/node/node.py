@@ -1,11 +1,12 @@
 """``insmapper_node``: surround images in, vectorized map out (docs/spec/ros.md sections 2-3).
 
 The node is wiring plus short callbacks over ROS-free parts: :class:`~insmapper_ros.online.sync.
-Synchronizer` forms camera sets in the image callbacks, a
-:class:`~insmapper_ros.online.worker.LatestWinsWorker` runs decoding and inference on its own
-thread (a newer set replaces a waiting one; drops counted), and
-:class:`~insmapper_ros.online.frame.FrameAssembler` names every camera whose input is unusable,
-so bad input skips a set and never stops the node.
+Synchronizer` forms camera sets in the image callbacks, which also start decoding each queued
+image on the :class:`~insmapper_ros.online.frame.FrameAssembler`'s pool
+(:meth:`~insmapper_ros.online.frame.FrameAssembler.prefetch`), a
+:class:`~insmapper_ros.online.worker.LatestWinsWorker` assembles each set and runs inference
+on its own thread (a newer set replaces a waiting one; drops counted), and the assembler names
+every camera whose input is unusable, so bad input skips a set and never stops the node.
 
 Outputs carry ``header.stamp`` = the set stamp (the reference camera's stamp) and ``frame_id``
 = the ``frame_id`` parameter; ``processing_time_ms`` = receipt of the set's last image ->

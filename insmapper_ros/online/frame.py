@@ -144,7 +144,8 @@ class FrameAssembler:
     Args:
         cameras: camera names in model order.
         extrinsics: lookup of ``base_from_optical`` per camera (TF store or calibration file).
-        decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread.
+        decode_threads: decode threads; 0 or 1 decodes inline on the caller's thread (and
+            nothing ahead).
         max_pixels: largest CameraInfo ``width * height`` accepted; an image is decoded only at
             its CameraInfo's size, so this bounds the memory one decoded image takes.
         decode_min_size: (width, height) a reduced JPEG decode must still cover (twice the
