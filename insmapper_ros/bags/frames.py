@@ -36,6 +36,9 @@ __all__ = ['BagFrame', 'expand_bags', 'read_frames', 'read_ground_truth', 'read_
 def expand_bags(paths: Iterable[Path]) -> list[Path]:
     """Bag directories (with ``metadata.yaml``) as given, folders of bags expanded (sorted).
 
+    A folder's hidden entries (``.name``, e.g. the ``.<bag>.partial-<pid>`` folder an atomic
+    :class:`~insmapper_ros.bags.BagWriter` writes into) are not bags of that folder.
+
     Raises:
         DataError: for a path that is neither a bag nor a folder holding bags.
     """
@@ -44,7 +47,8 @@ def expand_bags(paths: Iterable[Path]) -> list[Path]:
         if (path / 'metadata.yaml').is_file():
             out.append(path)
             continue
-        inner = sorted(p.parent for p in path.glob('*/metadata.yaml')) if path.is_dir() else []
+        inner = (sorted(p.parent for p in path.glob('*/metadata.yaml')
+                        if not p.parent.name.startswith('.')) if path.is_dir() else [])
         if not inner:
             raise DataError(f'{str(path)!r} is neither a bag (metadata.yaml) nor a folder of bags')
         out.extend(inner)

@@ -175,3 +175,19 @@ def test_rasterise_elements_draws_lines_in_their_cells():
     merged = rasterise_elements([along_x, corner], 1, 20, 10, bev_range)
     assert merged.shape == (1, 20, 10)
     assert np.array_equal(merged[0], np.maximum(mask[0], mask[2]))
+
+
+def test_expand_bags_skips_hidden_partial_folders(tmp_path):
+    from insmapper_ros.bags.frames import expand_bags
+
+    for name in ('b', 'a', '.a.partial-123'):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
+    assert expand_bags([tmp_path]) == [tmp_path / 'a', tmp_path / 'b']
+    # a hidden bag named on its own is still taken as given
+    assert expand_bags([tmp_path / '.a.partial-123']) == [tmp_path / '.a.partial-123']
+    (tmp_path / 'empty').mkdir()
+    (tmp_path / 'empty' / '.x.partial-1').mkdir()
+    (tmp_path / 'empty' / '.x.partial-1' / 'metadata.yaml').write_text('{}\n')
+    with pytest.raises(DataError, match='neither a bag'):
+        expand_bags([tmp_path / 'empty'])
