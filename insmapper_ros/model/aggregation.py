@@ -170,8 +170,7 @@ class FeatureAggregation(nn.Module):
             # (B*Q, P, d) -> (B*Q, P, 1, d): one sequence per instance
             out = attend_grouped(self.attn, qk[:, :, None], grouped[:, :, None])
             return content + self.dropout(out.reshape(batch, total, dims))
-        if mask is not None:
-            # (G, P, P) -> (G * heads, P, P), the layout nn.MultiheadAttention expects
-            mask = mask.repeat_interleave(self.num_heads, dim=0)
+        # (G, P, P) -> (G * heads, P, P), the layout nn.MultiheadAttention expects
+        mask = mask.repeat_interleave(self.num_heads, dim=0)
         out = self.attn(qk, qk, grouped, attn_mask=mask, need_weights=False)[0]
         return content + self.dropout(out.reshape(batch, total, dims))

@@ -466,13 +466,15 @@ class GKTViewTransformer(nn.Module):
         """(1, Y*X, d) BEV queries, (1, Y*X, d) positional encoding, (1, Y*X, 2) references.
 
         In ``dtype``. They depend on the weights only: with :attr:`rig_cache` on, in eval mode
-        and without autograd they are kept while those weights (identity and version counter)
-        and ``dtype`` are unchanged, as the rig.
+        and without autograd (and not while tracing) they are kept while those weights
+        (identity and version counter), their device and ``dtype`` are unchanged, as the rig.
         """
         params = (self.bev_queries.weight, self.pos_x.weight, self.pos_y.weight)
         key = None
-        if self.rig_cache and not self.training and not torch.is_grad_enabled():
-            key = (dtype, tuple((id(p), p._version) for p in params))
+        if (self.rig_cache and not self.training and not torch.is_grad_enabled()
+                and not torch.jit.is_tracing()):
+            # the device too: .to() keeps a parameter's identity and version counter
+            key = (dtype, str(self.bev_ref.device), tuple((id(p), p._version) for p in params))
             if self._cached_bev_inputs is not None and self._cached_bev_inputs[0] == key:
                 return self._cached_bev_inputs[1]
         inputs = (self.bev_queries.weight.to(dtype)[None],
