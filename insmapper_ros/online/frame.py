@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -311,6 +311,9 @@ class FrameAssembler:
                    else image_msg_to_rgb(checked.msg, _pixels(model), self._decode_min_size))
         except ConversionError as err:
             return CameraFault(checked.camera, 'decode', str(err))
+        except CancelledError:  # close() ran while this set was being assembled (shutdown)
+            return CameraFault(checked.camera, 'decode', 'decode cancelled: the frame '
+                               'assembler was closed')
         mismatch = decoded_size_mismatch(rgb, model.width, model.height, checked.factor)
         if mismatch is not None:  # decoder and header disagree
             return CameraFault(checked.camera, 'size', mismatch)

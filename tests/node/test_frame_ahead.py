@@ -131,3 +131,15 @@ def test_an_image_decoded_ahead_for_a_set_that_never_formed_is_freed_by_the_next
         time.sleep(0.01)
     assert decoded[id(stale)]() is None
     assert decoded[id(new)]() is frame.images[0]
+
+
+def test_a_decode_cancelled_by_close_is_a_decode_fault_not_an_exception(types, pooled):
+    from concurrent.futures import Future
+
+    _, msg = image(types, 0)
+    cancelled = Future()
+    assert cancelled.cancel()
+    checked = frame_module._Checked('cam_front', msg, None, 1)
+    fault = pooled._decoded((checked, cancelled))
+    assert isinstance(fault, frame_module.CameraFault)
+    assert (fault.camera, fault.kind) == ('cam_front', 'decode') and 'closed' in fault.message
