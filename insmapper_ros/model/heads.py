@@ -65,7 +65,31 @@ class BevSegmentationHead(nn.Module):
         return self.layers(bev).transpose(2, 3)
 
 
-class PvSegmentationHead(nn.Module):
+class _CameraConvHead(nn.Module):
+    """3x3 conv (no bias), ReLU, 1x1 conv to ``out_channels``, per camera, on the neck features.
+
+    Initialised from a seed drawn inside a forked RNG: the global stream does not move, so a
+    model with the head draws every other weight as one without it does. ``seed_salt`` is mixed
+    into that seed so that two such heads of one model do not start with the same weights (both
+    would draw the same seed from the restored stream).
+    """
+
+    def __init__(self, embed_dims: int, out_channels: int, seed_salt: int) -> None:
+        super().__init__()
+        with torch.random.fork_rng(devices=[]):
+            seed = int(torch.randint(0, 1 << 62, (1,))) ^ seed_salt
+            torch.default_generator.manual_seed(seed)
+            self.layers = nn.Sequential(
+                nn.Conv2d(embed_dims, embed_dims, 3, padding=1, bias=False),
+                nn.ReLU(inplace=True), nn.Conv2d(embed_dims, out_channels, 1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, N, d, h, w) neck features -> (B, N, out_channels, h, w) logits."""
+        # (B, N, d, h, w) -> (B*N, d, h, w) and back
+        return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
+
+
+class PvSegmentationHead(_CameraConvHead):
     """Auxiliary perspective-view line segmentation (MapTRv2 ``pv_seg_head``, off by default).
 
     3x3 conv (no bias), ReLU, 1x1 conv to one foreground channel, per camera, on the neck
@@ -73,19 +97,7 @@ class PvSegmentationHead(nn.Module):
     """
 
     def __init__(self, embed_dims: int) -> None:
-        super().__init__()
-        # Initialised from a seed drawn inside a forked RNG: the global stream does not move,
-        # so a model with the head draws every other weight as one without it does.
-        with torch.random.fork_rng(devices=[]):
-            torch.default_generator.manual_seed(int(torch.randint(0, 1 << 62, (1,))))
-            self.layers = nn.Sequential(
-                nn.Conv2d(embed_dims, embed_dims, 3, padding=1, bias=False),
-                nn.ReLU(inplace=True), nn.Conv2d(embed_dims, 1, 1))
-
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(B, N, d, h, w) neck features -> (B, N, 1, h, w) logits."""
-        # (B, N, d, h, w) -> (B*N, d, h, w) and back
-        return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
+        super().__init__(embed_dims, 1, seed_salt=0)
 
 
 DEPTH_BINS_M = (1.0, 35.0, 0.5)
@@ -98,7 +110,7 @@ def num_depth_bins() -> int:
     return round((end - first) / width)
 
 
-class DepthHead(nn.Module):
+class DepthHead(_CameraConvHead):
     """Auxiliary per-camera depth distribution (MapTRv2's depth supervision, off by default).
 
     3x3 conv (no bias), ReLU, 1x1 conv to D depth-bin logits per feature cell, on the neck
@@ -108,18 +120,7 @@ class DepthHead(nn.Module):
     """
 
     def __init__(self, embed_dims: int, num_bins: int) -> None:
-        super().__init__()
-        # Drawn inside a forked RNG like PvSegmentationHead: the other weights stay the same.
-        with torch.random.fork_rng(devices=[]):
-            torch.default_generator.manual_seed(int(torch.randint(0, 1 << 62, (1,))))
-            self.layers = nn.Sequential(
-                nn.Conv2d(embed_dims, embed_dims, 3, padding=1, bias=False),
-                nn.ReLU(inplace=True), nn.Conv2d(embed_dims, num_bins, 1))
-
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(B, N, d, h, w) neck features -> (B, N, D, h, w) depth-bin logits."""
-        # (B, N, d, h, w) -> (B*N, d, h, w) and back
-        return self.layers(features.flatten(0, 1)).unflatten(0, features.shape[:2])
+        super().__init__(embed_dims, num_bins, seed_salt=0x6465707468)  # b'depth'
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:

@@ -194,6 +194,20 @@ def test_the_head_runs_in_training_only_and_changes_no_other_output():
         assert DEPTH not in aided.eval()(images, projections).extras
 
 
+def test_with_both_camera_aids_the_depth_and_pv_heads_start_from_different_weights():
+    config = tiny_model_config()
+    aux = AuxConfig(depth_weight=3.0, pv_seg_weight=1.0)
+    torch.manual_seed(0)
+    both = build_model(config.replace(aux=aux))
+    torch.manual_seed(0)
+    pv_only = build_model(config.replace(aux=AuxConfig(pv_seg_weight=1.0)))
+    depth_conv = both.depth_head.layers[0].weight
+    pv_conv = both.pv_seg_head.layers[0].weight
+    assert depth_conv.shape == pv_conv.shape and not torch.equal(depth_conv, pv_conv)
+    # the PV head's own draw is what it was before the depth head existed
+    assert torch.equal(pv_conv, pv_only.pv_seg_head.layers[0].weight)
+
+
 def test_the_dataset_reads_and_caches_the_depth_only_when_asked(tmp_path, depth_bag, bag):
     config = tiny_model_config().replace(aux=DEPTH_AUX)
     first = BagDataset([depth_bag], config, tmp_path / 'cache')
