@@ -202,7 +202,7 @@ class FrameAssembler:
                 return False
             _, future = self._start_decode(checked)
             assert future is not None  # there is a pool
-            self._ahead[camera] = _Ahead(msg, _pixels(checked.model), future)
+            self._ahead[camera] = _Ahead(msg, future)
         return True
 
     def set_camera_info(self, camera: str, msg: object) -> str | None:
@@ -291,15 +291,17 @@ class FrameAssembler:
 
     def _start_decode(self, checked: _Checked,
                       ahead: _Ahead | None = None) -> tuple[_Checked, Future | None]:
-        """The decode of a checked camera: its decode ahead if that used the same size."""
-        pixels = _pixels(checked.model)
+        """The decode of a checked camera: its decode ahead if there is one.
+
+        A decode ahead always fits: the set's checks passed for the same message with the
+        current CameraInfo, whose size the image header must equal, so the pixel limit and the
+        decode factor are those the decode ahead was started with.
+        """
         if ahead is not None:
-            if ahead.pixels == pixels:  # else the CameraInfo changed since: decode again
-                return checked, ahead.future
-            ahead.future.cancel()
+            return checked, ahead.future
         if self._pool is None:
             return checked, None
-        return checked, self._pool.submit(image_msg_to_rgb, checked.msg, pixels,
+        return checked, self._pool.submit(image_msg_to_rgb, checked.msg, _pixels(checked.model),
                                           self._decode_min_size)
 
     def _decoded(self, job: tuple[_Checked, Future | None]
@@ -333,10 +335,9 @@ class _Checked:
 
 @dataclass(frozen=True)
 class _Ahead:
-    """An image decoding ahead of its set: the message, its pixel limit and the pool job."""
+    """An image decoding ahead of its set: the message and the pool job."""
 
     msg: object
-    pixels: int
     future: Future
 
 

@@ -88,7 +88,8 @@ def test_a_corrupt_image_decoded_ahead_is_a_decode_fault_of_its_set(types, poole
     assert kinds(err) == [('cam_back', 'decode')]
 
 
-def test_a_camera_info_change_after_the_decode_ahead_is_checked_again(types, pooled, decoded):
+def test_a_camera_info_change_after_the_decode_ahead_faults_the_set_on_its_size(types, pooled,
+                                                                                 decoded):
     m0, m1 = image(types, 0)[1], image(types, 1)[1]
     assert pooled.prefetch('cam_back', m1)
     pooled.set_camera_info('cam_back', intrinsics_to_camera_info_msg(K, 2 * W, 2 * H, types, 0,
