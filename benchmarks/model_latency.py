@@ -78,17 +78,17 @@ PARTS = (('backbone', 'backbone'), ('neck', 'neck'), ('view_transform', 'view_tr
 class PartTimer:
     """Milliseconds spent in the network's parts (:data:`PARTS`) during each frame, by hooks.
 
-    The class-head ``ModuleList`` is not called itself: its heads are timed and summed.
+    The class-head ``ModuleList`` is not called itself: its heads are timed and summed. CPU
+    wall time: on CUDA the kernels run asynchronously, so the parts are only a rough split.
     """
 
     def __init__(self, network: torch.nn.Module) -> None:
         self.frame: dict[str, float] = {}
-        self.handles = []
         for label, attr in PARTS:
             modules = getattr(network, attr)
             for module in (modules if isinstance(modules, torch.nn.ModuleList) else [modules]):
-                self.handles.append(module.register_forward_pre_hook(self._start(label)))
-                self.handles.append(module.register_forward_hook(self._stop(label)))
+                module.register_forward_pre_hook(self._start(label))
+                module.register_forward_hook(self._stop(label))
         self._began: dict[str, float] = {}
 
     def _start(self, label: str):
@@ -164,6 +164,8 @@ def measure(name: str, variants: list[tuple[str, str]], device: str, repeats: in
     load_before = _load()
     for i in range(warmup + repeats):
         for key, runner in runners.items():
+            if key in timers:  # plain-path variants share one network, so its hooks fire for
+                timers[key].take()  # each of them: drop what another variant's frame added
             if isinstance(runner, OnnxRunner):
                 pre_ms, model_ms = runner.run(frame)
                 decode_ms = float('nan')
