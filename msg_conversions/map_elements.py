@@ -36,10 +36,16 @@ def _points_msgs(points_m: np.ndarray, types: MessageTypes) -> list[Any]:
     return [point(x=x, y=y, z=0.0) for x, y in points_m[:, :2].tolist()]
 
 
+def _check_category(index: int, category: int) -> int:
+    """``category`` as an int; ConversionError naming element ``index`` if it is no class."""
+    if not 0 <= int(category) < len(CLASS_NAMES):
+        raise ConversionError(f'element {index}: unknown category {category}')
+    return int(category)
+
+
 def _check_element(index: int, element: MapElement) -> np.ndarray:
     points = np.asarray(element.points_m, dtype=np.float64)
-    if not 0 <= int(element.category) < len(CLASS_NAMES):
-        raise ConversionError(f'element {index}: unknown category {element.category}')
+    _check_category(index, element.category)
     if points.ndim != 2 or points.shape[1] < 2 or len(points) < 2:
         raise ConversionError(f'element {index}: points must be (P >= 2, 2), got {points.shape}')
     if not np.all(np.isfinite(points)):
@@ -71,10 +77,9 @@ def msg_to_elements(msg: Any) -> list[MapElement]:
     """``MapElementArray`` -> elements (points (P, 2) float64 in ``header.frame_id``)."""
     out = []
     for index, item in enumerate(msg.elements):
-        if not 0 <= int(item.category) < len(CLASS_NAMES):
-            raise ConversionError(f'element {index}: unknown category {item.category}')
+        category = _check_category(index, item.category)
         points = np.array([[p.x, p.y] for p in item.points], dtype=np.float64).reshape(-1, 2)
-        out.append(MapElement(category=int(item.category), points_m=points,
+        out.append(MapElement(category=category, points_m=points,
                               score=float(item.score), closed=bool(item.closed),
                               frame_id=str(msg.header.frame_id)))
     return out
@@ -113,9 +118,7 @@ def _marker_array(types: MessageTypes, header: Any,
     identity = types.make('geometry_msgs/msg/Pose', orientation=types.make(
         'geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0))
     for marker_id, category, points in entries:
-        if not 0 <= category < len(CLASS_NAMES):
-            raise ConversionError(f'element {marker_id}: unknown category {category}')
-        name = CLASS_NAMES[category]
+        name = CLASS_NAMES[_check_category(marker_id, category)]
         r, g, b, a = CLASS_COLORS[name]
         markers.append(types.make(
             'visualization_msgs/msg/Marker', header=header, ns=name, id=marker_id,
