@@ -189,8 +189,11 @@ def decode_depth_mm(data: bytes) -> np.ndarray:
     import cv2
 
     depth = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
-        raise DataError(f'depth image ({len(data)} bytes) is not a one-channel 16-bit PNG')
+    if depth is None:
+        raise DataError(f'depth image ({len(data)} bytes) does not decode as a PNG')
+    if depth.dtype != np.uint16 or depth.ndim != 2:
+        raise DataError(f'depth image ({len(data)} bytes) is {depth.dtype} of shape '
+                        f'{depth.shape}, not a one-channel 16-bit PNG')
     return depth
 
 

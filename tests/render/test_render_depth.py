@@ -181,8 +181,14 @@ def test_the_depth_png_round_trips_to_the_millimetre():
     assert depth_block((396, 704), (50, 88)) == 8
     with pytest.raises(DataError, match='no block pooling'):
         depth_block((396, 704), (50, 80))
-    with pytest.raises(DataError, match='16-bit PNG'):
+    with pytest.raises(DataError, match='does not decode as a PNG'):
         decode_depth_mm(b'not a png')
+    import cv2
+
+    ok, eight_bit = cv2.imencode('.png', np.zeros((2, 3), np.uint8))
+    assert ok
+    with pytest.raises(DataError, match=r'is uint8 of shape \(2, 3\), not a one-channel 16-bit'):
+        decode_depth_mm(eight_bit.tobytes())
 
 
 def test_a_bag_with_depth_reads_as_before_and_carries_the_depth(tmp_path):
