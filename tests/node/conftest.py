@@ -28,3 +28,20 @@ def harness(harness_params):
     with Harness(FakePredictor(), params=harness_params) as h:
         h.setup_calibration()
         yield h
+
+
+@pytest.fixture
+def decoded(monkeypatch):
+    """The messages the frame assembler decodes (``image_msg_to_rgb``), in call order, from
+    any thread."""
+    import insmapper_ros.online.frame as frame_module
+
+    calls = []
+    real = frame_module.image_msg_to_rgb
+
+    def counting(msg, max_pixels, min_size=None):
+        calls.append(msg)
+        return real(msg, max_pixels, min_size)
+
+    monkeypatch.setattr(frame_module, 'image_msg_to_rgb', counting)
+    return calls

@@ -140,16 +140,7 @@ def jpeg_bomb(types, width, height):
 
 
 @pytest.mark.parametrize('decode_threads', [0, 2])
-def test_jpeg_bomb_is_a_size_fault_and_never_decoded(types, monkeypatch, decode_threads):
-    import insmapper_ros.online.frame as frame_module
-    decoded = []
-    real = frame_module.image_msg_to_rgb
-
-    def counting(msg, max_pixels, min_size=None):
-        decoded.append(msg)
-        return real(msg, max_pixels, min_size)
-
-    monkeypatch.setattr(frame_module, 'image_msg_to_rgb', counting)
+def test_jpeg_bomb_is_a_size_fault_and_never_decoded(types, decoded, decode_threads):
     asm = assembler(types, decode_threads=decode_threads)
     try:
         bomb = jpeg_bomb(types, 30000, 30000)
@@ -163,13 +154,7 @@ def test_jpeg_bomb_is_a_size_fault_and_never_decoded(types, monkeypatch, decode_
         asm.close()
 
 
-def test_only_checked_cameras_are_decoded(types, monkeypatch):
-    import insmapper_ros.online.frame as frame_module
-    decoded = []
-    real = frame_module.image_msg_to_rgb
-    monkeypatch.setattr(frame_module, 'image_msg_to_rgb',
-                        lambda msg, max_pixels, min_size=None:
-                        decoded.append(msg) or real(msg, max_pixels, min_size))
+def test_only_checked_cameras_are_decoded(types, decoded):
     asm = FrameAssembler(CAMS, make_extrinsics())
     asm.set_camera_info('cam_front', intrinsics_to_camera_info_msg(K, W, H, types, 0, 'x'))
     m0, m1 = image(types, 0)[1], image(types, 1)[1]

@@ -21,20 +21,6 @@ def types():
 
 
 @pytest.fixture
-def decoded(monkeypatch):
-    """The messages ``image_msg_to_rgb`` decodes, in call order (from any thread)."""
-    calls = []
-    real = frame_module.image_msg_to_rgb
-
-    def counting(msg, max_pixels, min_size=None):
-        calls.append(msg)
-        return real(msg, max_pixels, min_size)
-
-    monkeypatch.setattr(frame_module, 'image_msg_to_rgb', counting)
-    return calls
-
-
-@pytest.fixture
 def pooled(types):
     asm = assembler(types, decode_threads=2)
     yield asm
