@@ -89,25 +89,25 @@ class BagDataset(FrameCache):
                  progress: Callable[[int], None] | None = None,
                  reduced_decode: bool = False) -> None:
         super().__init__(bags, config, cache_dir, progress, reduced_decode)
-        self._depth: dict[str, BagDepth] = {}  # read on demand (module docstring)
-        self._depth_stamps: dict[str, list[int]] = {}  # bag -> its frames' sample stamps
-        self._depth_frame: list[int] = []  # dataset index -> frame index within its bag
-        if config.aux.depth_weight:
-            for index in range(len(self)):
-                frame = self.frame(index)
-                self._depth_frame.append(len(self._depth_stamps.setdefault(frame.bag, [])))
-                self._depth_stamps[frame.bag].append(frame.stamp_ns)
+        self._depth: dict[str, BagDepth] = {}  # bag path -> its depth, read on demand
 
     @property
     def decoded_depth_images(self) -> int:
         """Depth images decoded from the bags so far (0 when all came from the cache)."""
         return sum(depth.decoded for depth in self._depth.values())
 
-    def _bag_depth(self, bag: str) -> BagDepth:
-        """The depth images of one bag, read (or taken from the cache) on first use."""
-        if bag not in self._depth:
-            self._depth[bag] = BagDepth(bag, self._depth_stamps[bag], self.cache_dir)
-        return self._depth[bag]
+    def _bag_depth(self, index: int) -> tuple[BagDepth, int]:
+        """Frame ``index``'s bag depth and the frame's index within that bag.
+
+        A bag's depth is read (or taken from the cache) on first use; a bag listed twice is read
+        once.
+        """
+        b, f = self._index[index]
+        frames = self._bags[b]
+        if frames.bag not in self._depth:
+            self._depth[frames.bag] = BagDepth(frames.bag, [int(t) for t in frames.stamps_ns],
+                                               self.cache_dir)
+        return self._depth[frames.bag], f
 
     def sample(self, index: int, seed: int | None = None, photometric: bool = False,
                image_seed: int | None = None) -> Sample:
@@ -149,10 +149,10 @@ class BagDataset(FrameCache):
                 self.config.backbone.out_stride))
         depth = None
         if aux.depth_weight:
-            bag_depth = self._bag_depth(frame.bag)
+            bag_depth, in_bag = self._bag_depth(index)
             mapping = input_from_image(projections.numpy(), frame.base_from_optical,
                                        bag_depth.intrinsics)
             depth = torch.from_numpy(depth_targets(
-                bag_depth.depths_m(self._depth_frame[index]), bag_depth.images_hw, mapping,
+                bag_depth.depths_m(in_bag), bag_depth.images_hw, mapping,
                 tuple(image_t.shape[-2:]), self.config.backbone.out_stride))
         return Sample(image_t, projections, targets, index, bev_mask, pv_mask, depth)
