@@ -367,9 +367,13 @@ def encode_rgb(rgb: np.ndarray, fmt: str = 'jpeg', quality: int = 90) -> bytes:
 
 
 def encoded_to_compressed_msg(data: bytes, types: MessageTypes, stamp_ns: int, frame_id: str,
-                              fmt: str = 'jpeg') -> Any:
-    """Already-encoded bytes -> ``CompressedImage``, the bytes passed through unchanged."""
-    fmt = compressed_format(fmt)
+                              fmt: str = 'jpeg', *, format_text: str | None = None) -> Any:
+    """Already-encoded bytes -> ``CompressedImage``, the bytes passed through unchanged.
+
+    The message's ``format`` is ``fmt`` normalised (``jpeg`` or ``png``), or ``format_text`` as
+    given when set (e.g. image_transport's ``'16UC1; png compressed'`` for a 16-bit PNG).
+    """
+    fmt = compressed_format(fmt) if format_text is None else format_text
     payload = np.frombuffer(data, dtype=np.uint8) if types.backend == 'rosbags' else bytes(data)
     return types.make('sensor_msgs/msg/CompressedImage',
                       header=make_header(types, stamp_ns, frame_id), format=fmt, data=payload)

@@ -115,14 +115,10 @@ class SceneBagWriter:
             depth_m: (H, W) full-resolution depth, metres, 0 = none.
             block: pooling block, image pixels.
         """
-        from msg_conversions.time import make_header
+        from msg_conversions.image import encoded_to_compressed_msg
 
-        data = encode_depth(depth_m, block)
-        payload = np.frombuffer(data, dtype=np.uint8) if self.types.backend == 'rosbags' \
-            else data
-        msg = self.types.make(IMAGE_TYPE, header=make_header(self.types, stamp_ns,
-                                                             names.optical_frame(camera)),
-                              format=DEPTH_FORMAT, data=payload)
+        msg = encoded_to_compressed_msg(encode_depth(depth_m, block), self.types, stamp_ns,
+                                        names.optical_frame(camera), format_text=DEPTH_FORMAT)
         self.writer.write(names.depth_topic(camera), stamp_ns, msg)
 
     def camera_info(self, camera: CameraModel, stamp_ns: int) -> None:
